@@ -1,0 +1,75 @@
+"""Flattened plant constants: the scenario's values in the form the physics uses."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from bench.scenario import Scenario
+
+G = 9.81
+"""Gravitational acceleration (m/s^2)."""
+
+
+@dataclass(frozen=True)
+class PlantConstants:
+    """Every number the plant equations need, precomputed once (SI units)."""
+
+    m: float
+    I_z: float
+    I_w: float
+    r: float
+    b: float
+    h: float
+    x_C: float
+    y_C: float
+    k_z: float
+    wheel_x: tuple[float, ...]
+    wheel_y: tuple[float, ...]
+    dx: tuple[float, ...]  # x_i - x_C
+    dy: tuple[float, ...]  # y_i - y_C
+    L: float
+    W: float
+    mu_s: tuple[float, ...]
+    mu_k: tuple[float, ...]
+    f_r: float
+    C_s: float
+    C_alpha: float
+    eps_r: float
+    v_eps: float
+    k_spin: float
+    k_roll: float
+    R_a: float
+    L_a: float
+    k_m: float
+    k_e: float
+    n: float
+    eta: float
+    U_max: float
+    I_max: float
+
+    @property
+    def torque_per_amp(self) -> float:
+        """Wheel torque per motor ampere eta n k_m (N m/A)."""
+        return self.eta * self.n * self.k_m
+
+    @property
+    def emf_per_wheel_speed(self) -> float:
+        """Back-EMF per wheel speed k_e n (V s/rad)."""
+        return self.k_e * self.n
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> PlantConstants:
+        rb, gr, dr = sc.robot, sc.ground, sc.drives
+        geo = rb.geometry
+        wx, wy = geo.wheel_x, geo.wheel_y
+        return cls(
+            m=rb.mass, I_z=rb.inertia_z, I_w=sc.wheel_spin_inertia, r=rb.wheel_radius,
+            b=rb.tread_width, h=rb.com_height, x_C=rb.com_x, y_C=rb.com_y,
+            k_z=rb.tyre_radial_stiffness, wheel_x=wx, wheel_y=wy,
+            dx=tuple(x - rb.com_x for x in wx), dy=tuple(y - rb.com_y for y in wy),
+            L=rb.axle_distance, W=rb.track, mu_s=gr.mu_s, mu_k=gr.mu_k,
+            f_r=gr.rolling_resistance, C_s=gr.C_s, C_alpha=gr.C_alpha, eps_r=gr.eps_r,
+            v_eps=gr.v_eps, k_spin=gr.sign_k_spin, k_roll=gr.sign_k_roll,
+            R_a=dr.R_a, L_a=dr.L_a, k_m=dr.k_m, k_e=dr.k_e, n=dr.n, eta=dr.eta,
+            U_max=dr.U_max, I_max=dr.I_max,
+        )

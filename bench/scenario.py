@@ -1,0 +1,335 @@
+"""Scenario parameters: typed dataclasses loaded from a TOML file.
+
+Every field carries its unit and its source or derivation in the dataclass
+metadata (``unit``, ``source``); ``docs/PARAMETERS.md`` is generated from it by
+``skidbench params``. Values are validated on load and a bad value names its
+key (``robot.mass must be > 0, got -1``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from controllers.config import ControlConfig, DriveModel, Gains, Geometry, MotionSpec
+
+DEFAULT_SCENARIO = "default.toml"
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override that cannot be used; the message names the key."""
+
+
+def _p(unit: str, source: str, *, positive: bool = False, nonneg: bool = False,
+       at_most: float | None = None) -> Any:
+    return field(metadata={"unit": unit, "source": source, "positive": positive,
+                           "nonneg": nonneg, "at_most": at_most})
+
+
+D = "DESIGN.md bench default"
+
+
+@dataclass(frozen=True)
+class Robot:
+    """Platform and wheel geometry and inertia (MODEL.md 'Frames and geometry')."""
+
+    mass: float = _p("kg", f"{D}; GRANITE-class lightweight robot", positive=True)
+    inertia_z: float = _p("kg m^2", f"{D}; ~ m (L^2+W^2)/12 + wheels, about C",
+                          positive=True)
+    axle_distance: float = _p("m", f"{D} (L)", positive=True)
+    track: float = _p("m", f"{D} (W)", positive=True)
+    wheel_radius: float = _p("m", f"{D} (r)", positive=True)
+    tread_width: float = _p("m", f"{D} (b, contact patch width)", positive=True)
+    com_x: float = _p("m", f"{D}; C shifted backwards as in the paper")
+    com_y: float = _p("m", D)
+    com_height: float = _p("m", f"{D} (h)", nonneg=True)
+    wheel_inertia: float = _p("kg m^2", f"{D}; wheel only, n^2 J_rotor added", nonneg=True)
+    tyre_radial_stiffness: float = _p("N/m", f"{D} (k_z), solid rubber tyre", positive=True)
+
+    @property
+    def geometry(self) -> Geometry:
+        return Geometry(L=self.axle_distance, W=self.track, r=self.wheel_radius)
+
+
+@dataclass(frozen=True)
+class Ground:
+    """Tyre-ground interaction (Dugoff) per wheel, MODEL.md 'Dugoff tyre'."""
+
+    mu_s: tuple[float, float, float, float] = _p(
+        "-", f"{D}; concrete (rubber on dry concrete 0.8-1.0)", positive=True)
+    mu_k: tuple[float, float, float, float] = _p(
+        "-", f"{D}; concrete, sliding", positive=True)
+    rolling_resistance: float = _p("-", f"{D} (f_r), hard tyre on concrete", nonneg=True)
+    C_s: float = _p("N", "calibrated: peak near mu_s Fz at lambda_m ~ 0.2 (docs/MODEL_NOTES.md)",
+                    positive=True)
+    C_alpha: float = _p("N/rad", "calibrated with C_s (docs/MODEL_NOTES.md)", positive=True)
+    eps_r: float = _p("s/m", "calibrated: (1 - mu_k/mu_s)/1.11 m/s so that F_x(lambda=1) = "
+                      "mu_k Fz at 1.11 m/s sliding", nonneg=True)
+    v_eps: float = _p("m/s", "MODEL.md (bench): keeps slip finite at standstill", positive=True)
+    sign_k_spin: float = _p("s/rad", "smooth sign tanh(k x) of the spin torque (bench)",
+                            positive=True)
+    sign_k_roll: float = _p("s/rad", "smooth sign tanh(k x) of the rolling resistance (bench)",
+                            positive=True)
+
+
+@dataclass(frozen=True)
+class Drives:
+    """Drive units, Maxon RE 40 (24 V) + GP 52 C 81:1 class (catalogue values)."""
+
+    R_a: float = _p("ohm", "Maxon RE 40 24 V catalogue (terminal resistance)", positive=True)
+    L_a: float = _p("H", "Maxon RE 40 24 V catalogue (terminal inductance)", positive=True)
+    k_m: float = _p("N m/A", "Maxon RE 40 24 V catalogue (torque constant)", positive=True)
+    k_e: float = _p("V s/rad", "= k_m in SI for a DC motor", positive=True)
+    J_rotor: float = _p("kg m^2", "Maxon RE 40 catalogue (rotor inertia)", nonneg=True)
+    n: float = _p("-", "Maxon GP 52 C, 81:1 class (81.4)", positive=True)
+    eta: float = _p("-", "Maxon GP 52 C catalogue (max. efficiency 75 %)", positive=True,
+                    at_most=1.0)
+    U_max: float = _p("V", "supply, 24 V battery", positive=True)
+    I_max: float = _p("A", "drive current limit (bench)", positive=True)
+    encoder_increments: int = _p("1/rev", "1024-line encoder, quadrature (x4)", positive=True)
+
+    @property
+    def model(self) -> DriveModel:
+        return DriveModel(R_a=self.R_a, L_a=self.L_a, k_m=self.k_m, k_e=self.k_e, n=self.n,
+                          eta=self.eta, U_max=self.U_max, I_max=self.I_max)
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Desired manoeuvre, paper section 5.2."""
+
+    L1: float = _p("m", "DESIGN.md (paper 5.2, straight incl. acceleration)", positive=True)
+    L2: float = _p("m", "DESIGN.md (paper 5.2, straight incl. braking)", positive=True)
+    R_t: float = _p("m", "DESIGN.md (paper 5.2), > 0 left")
+    phi: float = _p("rad", "DESIGN.md (paper 5.2), 90 degrees", positive=True)
+    v_d: float = _p("m/s", "DESIGN.md (paper 5.2)", positive=True)
+    a_max: float = _p("m/s^2", "DESIGN.md (paper 5.2); below mu g to avoid large slip",
+                      positive=True)
+    eps_max: float = _p("rad/s^2", "DESIGN.md (paper 5.2)", positive=True)
+    settle_time: float = _p("s", "bench: run time after the desired motion ends", nonneg=True)
+
+    @property
+    def spec(self) -> MotionSpec:
+        return MotionSpec(L1=self.L1, L2=self.L2, R_t=self.R_t, phi=self.phi, v_d=self.v_d,
+                          a_max=self.a_max, eps_max=self.eps_max,
+                          settle_time=self.settle_time)
+
+
+@dataclass(frozen=True)
+class Control:
+    """Wheel controller settings, shared by A-D (MODEL.md gains)."""
+
+    Ts: float = _p("s", "DESIGN.md: 200 Hz SYNC", positive=True)
+    K_P: float = _p("V s/rad", "DESIGN.md; C/D use K*eta*n*k_m/R_a", nonneg=True)
+    K_I: float = _p("V/rad", "DESIGN.md; C/D use K*eta*n*k_m/R_a", nonneg=True)
+    K_D: float = _p("V s^2/rad", "DESIGN.md", nonneg=True)
+    slip_filter_tau: float = _p("s", "bench: 4 control periods, below the 0.1 s slip dynamics",
+                                positive=True)
+    slip_bound: float = _p("m/s", "bench: near v_d, bounds a wrong estimate", positive=True)
+
+    @property
+    def config(self) -> ControlConfig:
+        return ControlConfig(Ts=self.Ts, gains=Gains(self.K_P, self.K_I, self.K_D),
+                             slip_filter_tau=self.slip_filter_tau,
+                             slip_bound=self.slip_bound)
+
+
+@dataclass(frozen=True)
+class Sim:
+    """Numerical settings of the plant."""
+
+    substeps: int = _p("-", "bench: Ts/3 ROS2 steps; accuracy shown against Radau (tests)",
+                       positive=True)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One complete bench configuration."""
+
+    seed: int
+    robot: Robot
+    ground: Ground
+    drives: Drives
+    motion: Motion
+    control: Control
+    sim: Sim
+
+    @property
+    def wheel_spin_inertia(self) -> float:
+        """Spin inertia seen at the wheel: wheel + n^2 J_rotor (MODEL.md, bench)."""
+        return self.robot.wheel_inertia + self.drives.n ** 2 * self.drives.J_rotor
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict as in the scenario file (lists for per-wheel values)."""
+        d = asdict(self)
+        d["ground"]["mu_s"] = list(self.ground.mu_s)
+        d["ground"]["mu_k"] = list(self.ground.mu_k)
+        return d
+
+
+SECTIONS: dict[str, type] = {
+    "robot": Robot, "ground": Ground, "drives": Drives, "motion": Motion,
+    "control": Control, "sim": Sim,
+}
+PER_WHEEL = {("ground", "mu_s"), ("ground", "mu_k")}
+INTEGER_KEYS = {("drives", "encoder_increments"), ("sim", "substeps")}
+
+
+def _number(key: str, value: Any, *, integer: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(f"{key} must be a number, got {value!r}")
+    if integer and (not float(value).is_integer()):
+        raise ScenarioError(f"{key} must be an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(f"{key} must be finite, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def _check_bounds(key: str, value: float, meta: Any) -> None:
+    if meta["positive"] and not value > 0:
+        raise ScenarioError(f"{key} must be > 0, got {value:g}")
+    if meta["nonneg"] and value < 0:
+        raise ScenarioError(f"{key} must be >= 0, got {value:g}")
+    if meta["at_most"] is not None and value > meta["at_most"]:
+        raise ScenarioError(f"{key} must be <= {meta['at_most']:g}, got {value:g}")
+
+
+def _build_section(name: str, cls: type, raw: Any) -> Any:
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"[{name}] must be a table")
+    known = {f.name: f for f in fields(cls)}
+    for key in raw:
+        if key not in known:
+            raise ScenarioError(f"unknown key {name}.{key} (known: {', '.join(known)})")
+    values: dict[str, Any] = {}
+    for fname, f in known.items():
+        key = f"{name}.{fname}"
+        if fname not in raw:
+            raise ScenarioError(f"missing key {key}")
+        value = raw[fname]
+        if (name, fname) in PER_WHEEL:
+            items = value if isinstance(value, list) else [value] * 4
+            if len(items) != 4:
+                raise ScenarioError(f"{key} must be a number or a list of 4, got {value!r}")
+            nums = tuple(_number(f"{key}[{i + 1}]", v) for i, v in enumerate(items))
+            for i, v in enumerate(nums):
+                _check_bounds(f"{key}[{i + 1}]", v, f.metadata)
+            values[fname] = nums
+        else:
+            num = _number(key, value, integer=(name, fname) in INTEGER_KEYS)
+            _check_bounds(key, num, f.metadata)
+            values[fname] = num
+    return cls(**values)
+
+
+def _check_cross(sc: Scenario) -> None:
+    for i, (ms, mk) in enumerate(zip(sc.ground.mu_s, sc.ground.mu_k, strict=True)):
+        if mk > ms:
+            raise ScenarioError(f"ground.mu_k[{i + 1}] = {mk:g} exceeds ground.mu_s[{i + 1}] = "
+                                f"{ms:g} (kinetic friction cannot exceed static)")
+    g = sc.robot
+    if abs(g.com_x) >= g.axle_distance / 2 or abs(g.com_y) >= g.track / 2:
+        raise ScenarioError("robot.com_x/com_y put the centre of mass outside the wheelbase")
+    static_deflection = g.mass * 9.81 / 4 / g.tyre_radial_stiffness
+    if static_deflection >= g.wheel_radius:
+        raise ScenarioError("robot.tyre_radial_stiffness too low: the static deflection "
+                            "exceeds robot.wheel_radius")
+
+
+def from_dict(raw: dict[str, Any]) -> Scenario:
+    """Build and validate a scenario from a nested dict (the parsed TOML)."""
+    top = set(raw) - set(SECTIONS) - {"seed"}
+    if top:
+        raise ScenarioError(f"unknown key {sorted(top)[0]} (known sections: seed, "
+                            f"{', '.join(SECTIONS)})")
+    if "seed" not in raw:
+        raise ScenarioError("missing key seed")
+    seed = int(_number("seed", raw["seed"], integer=True))
+    parts = {}
+    for name, cls in SECTIONS.items():
+        if name not in raw:
+            raise ScenarioError(f"missing section [{name}]")
+        parts[name] = _build_section(name, cls, raw[name])
+    sc = Scenario(seed=seed, **parts)
+    _check_cross(sc)
+    return sc
+
+
+def default_raw() -> dict[str, Any]:
+    """The shipped default scenario as a nested dict."""
+    text = resources.files("bench").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
+    return tomllib.loads(text)
+
+
+def parse_override(item: str) -> tuple[list[str], Any]:
+    """Parse ``section.key=value`` (value in TOML syntax, e.g. ``[0.9,0.1,0.9,0.9]``)."""
+    if "=" not in item:
+        raise ScenarioError(f"--set {item!r}: expected key=value, e.g. robot.mass=60")
+    key, text = item.split("=", 1)
+    path = key.strip().split(".")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    return path, value
+
+
+def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Return a copy of ``raw`` with ``section.key=value`` overrides applied."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
+    for item in overrides:
+        path, value = parse_override(item)
+        if len(path) == 1 and path[0] == "seed":
+            out["seed"] = value
+            continue
+        if len(path) != 2 or path[0] not in SECTIONS:
+            raise ScenarioError(f"--set {item!r}: unknown key {'.'.join(path)} "
+                                f"(use section.key with section in {', '.join(SECTIONS)})")
+        section, key = path
+        if key not in {f.name for f in fields(SECTIONS[section])}:
+            raise ScenarioError(f"--set {item!r}: unknown key {section}.{key}")
+        out.setdefault(section, {})[key] = value
+    return out
+
+
+def load_scenario(path: str | Path | None = None, overrides: list[str] | None = None) -> Scenario:
+    """Load a scenario file (default: the shipped one) and apply ``--set`` overrides.
+
+    A file may give only some keys: missing keys take the shipped defaults.
+    """
+    raw = default_raw()
+    if path is not None:
+        p = Path(path)
+        try:
+            user = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ScenarioError(f"scenario file {p} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"scenario file {p} is not valid TOML: {exc}") from None
+        for key, value in user.items():
+            if isinstance(value, dict) and isinstance(raw.get(key), dict):
+                raw[key] = {**raw[key], **value}
+            else:
+                raw[key] = value
+    return from_dict(apply_overrides(raw, overrides or []))
+
+
+def with_ground(sc: Scenario, **changes: Any) -> Scenario:
+    """A copy of ``sc`` with some ground fields changed (tests, sweeps)."""
+    return replace(sc, ground=replace(sc.ground, **changes))
+
+
+def parameter_table() -> str:
+    """Markdown table of every parameter: key, default, unit, source."""
+    raw = default_raw()
+    lines = ["| key | default | unit | source / derivation |", "|---|---|---|---|"]
+    lines.append(f"| seed | {raw['seed']} | - | reproducible noise (sensors) |")
+    for name, cls in SECTIONS.items():
+        for f in fields(cls):
+            lines.append(f"| {name}.{f.name} | {raw[name][f.name]} | {f.metadata['unit']} | "
+                         f"{f.metadata['source']} |")
+    return "\n".join(lines) + "\n"

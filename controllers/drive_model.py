@@ -1,0 +1,70 @@
+"""Inverse drive-unit model used by controllers C and D (MODEL.md, "Drive unit").
+
+Given a desired wheel torque M_d and the measured wheel speed it returns the armature
+voltage that the forward model L_a di/dt = u - R_a i - k_e n omega, M = eta n k_m i
+needs: i_d = M_d/(eta n k_m), u_d = R_a i_d + L_a di_d/dt + k_e n omega.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from controllers.config import DriveModel
+
+
+def static_gain(drive: DriveModel) -> float:
+    """Steady-state wheel torque per armature volt at standstill, eta n k_m / R_a (N m/V).
+
+    Used to map the A/B gains (volts) to the C/D gains (N m): K' = K * static_gain.
+    """
+    return drive.torque_per_amp / drive.R_a
+
+
+class DriveCommand(NamedTuple):
+    """Result of one inverse-model evaluation."""
+
+    u: float  # voltage to apply, saturated to +-U_max (V)
+    u_unsat: float  # voltage before the supply saturation (V)
+    i_d: float  # desired current after the +-I_max clip (A)
+    di_dt: float  # backward-difference derivative of i_d (A/s)
+    current_limited: bool  # |M_d| asked for more than I_max
+    saturation: int  # +1 / -1 when u hit +U_max / -U_max, else 0
+
+
+class InverseDriveModel:
+    """Stateful inverse drive model of one wheel (remembers the previous i_d).
+
+    The desired current is clipped to +-I_max before the voltage is computed, so
+    the model never asks for more current than the drive will deliver and the
+    L di/dt term sees the current that can really flow; the voltage is then
+    saturated to +-U_max. di_d/dt is the backward difference of the clipped i_d
+    over Ts; on the first call after construction/reset it is 0.
+    """
+
+    def __init__(self, drive: DriveModel, Ts: float) -> None:
+        """Keep the drive parameters and the control period Ts (s)."""
+        if not Ts > 0:
+            raise ValueError(f"Ts must be positive, got {Ts!r}")
+        self.drive = drive
+        self.Ts = Ts
+        self._i_prev: float | None = None
+
+    def reset(self) -> None:
+        """Forget the previous current so the next derivative is 0."""
+        self._i_prev = None
+
+    def command(self, M_d: float, omega: float) -> DriveCommand:
+        """Voltage and diagnostics for desired torque M_d (N m) at wheel speed omega (rad/s)."""
+        d = self.drive
+        i_raw = M_d / d.torque_per_amp
+        i_d = min(max(i_raw, -d.I_max), d.I_max)
+        di_dt = 0.0 if self._i_prev is None else (i_d - self._i_prev) / self.Ts
+        self._i_prev = i_d
+        u_unsat = d.R_a * i_d + d.L_a * di_dt + d.emf_per_wheel_speed * omega
+        u = min(max(u_unsat, -d.U_max), d.U_max)
+        sat = 1 if u_unsat > d.U_max else (-1 if u_unsat < -d.U_max else 0)
+        return DriveCommand(u, u_unsat, i_d, di_dt, i_d != i_raw, sat)
+
+    def voltage(self, M_d: float, omega: float) -> float:
+        """Voltage (V, within +-U_max) for desired torque M_d at wheel speed omega."""
+        return self.command(M_d, omega).u

@@ -1,0 +1,75 @@
+"""Discrete PID with output clamp and conditional-integration anti-windup.
+
+u_k = K_P e_k + K_I I_k + K_D (e_k - e_{k-1})/Ts, clamped to +-out_limit, with the
+integral by forward Euler, I_{k+1} = I_k + e_k Ts (so u_k uses the errors up to
+k-1 in its integral term). The integral is not advanced when the output is
+saturated and the error would drive it further into saturation; it keeps
+integrating errors that pull the output back, so it recovers at once.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from controllers.config import Gains
+
+
+class PIDResult(NamedTuple):
+    """Clamped output and whether the clamp was active."""
+
+    output: float
+    saturated: bool
+
+
+class PID:
+    """One discrete PID channel (see module docstring for the discretisation)."""
+
+    def __init__(self, gains: Gains, Ts: float, out_limit: float = math.inf) -> None:
+        """Gains, control period Ts (s) and symmetric output limit (> 0, may be inf)."""
+        if not Ts > 0:
+            raise ValueError(f"Ts must be positive, got {Ts!r}")
+        if not out_limit > 0:
+            raise ValueError(f"out_limit must be positive, got {out_limit!r}")
+        self.gains = gains
+        self.Ts = Ts
+        self.out_limit = out_limit
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the integral and forget the previous error."""
+        self.integral = 0.0  # integral of e dt (error units * s)
+        self._e_prev: float | None = None
+        self.last_unclamped = 0.0
+
+    def propose(self, error: float) -> tuple[float, float]:
+        """(unclamped, clamped) output for this error without changing the state."""
+        g = self.gains
+        de = 0.0 if self._e_prev is None else (error - self._e_prev) / self.Ts
+        raw = g.K_P * error + g.K_I * self.integral + g.K_D * de
+        return raw, min(max(raw, -self.out_limit), self.out_limit)
+
+    def commit(self, error: float, *saturation: int) -> None:
+        """Advance the state for this error; saturation: signs (+1/-1/0) of active limits.
+
+        A sign may come from this PID's own clamp or from a limit further down the
+        chain (e.g. the drive voltage, monotone increasing in this output);
+        integration is skipped when it would push the output towards any of them.
+        """
+        pushes = self.gains.K_I * error
+        blocked = any((s > 0 and pushes > 0) or (s < 0 and pushes < 0) for s in saturation)
+        if not blocked:
+            self.integral += error * self.Ts
+        self._e_prev = error
+
+    def clamp_sign(self, raw: float) -> int:
+        """+1 / -1 when raw exceeds +out_limit / -out_limit, else 0."""
+        return 1 if raw > self.out_limit else (-1 if raw < -self.out_limit else 0)
+
+    def step(self, error: float) -> PIDResult:
+        """Compute the clamped output for this error and advance the state."""
+        raw, out = self.propose(error)
+        self.last_unclamped = raw
+        sat = self.clamp_sign(raw)
+        self.commit(error, sat)
+        return PIDResult(out, sat != 0)

@@ -1,0 +1,292 @@
+"""The bus: ``granite.dbc`` and a tiny loader and codec around it.
+
+``granite.dbc`` is the one place a frame layout is written down. Code elsewhere
+refers to frames by message name (the constants and ``*_frame_name`` helpers
+below) and asks this module for IDs, lengths and encodings.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Final
+
+import cantools
+from cantools.database import Database, Message
+
+__all__ = [
+    "ALL_NODES",
+    "CONTROLLER_NODE",
+    "CTRL_DESIRED",
+    "CTRL_ESTIMATE",
+    "DBC_PATH",
+    "DRIVE_NODES",
+    "EMCY_NODES",
+    "GNSS_NODE",
+    "GNSS_POSITION",
+    "GNSS_VELOCITY",
+    "IMU_ACCEL",
+    "IMU_GYRO",
+    "IMU_NODE",
+    "NMT",
+    "NODE_NAMES",
+    "REFPOSE_NODE",
+    "REF_POSE",
+    "REF_VELOCITY",
+    "SYNC",
+    "Codec",
+    "DbcError",
+    "default_codec",
+    "default_database",
+    "drive_frame_name",
+    "emcy_frame_name",
+    "frame_id",
+    "heartbeat_frame_name",
+    "load_database",
+    "node_frame_name",
+]
+
+DBC_PATH: Final[Path] = Path(str(resources.files(__name__).joinpath("granite.dbc")))
+"""The packaged bus definition."""
+
+# CANopen node ids (the DBC's BU_ "NodeId" attributes; tests check they agree).
+DRIVE_NODES: Final[tuple[int, ...]] = (1, 2, 3, 4)
+IMU_NODE: Final = 10
+GNSS_NODE: Final = 11
+REFPOSE_NODE: Final = 12
+CONTROLLER_NODE: Final = 127
+EMCY_NODES: Final[tuple[int, ...]] = (*DRIVE_NODES, IMU_NODE, GNSS_NODE, REFPOSE_NODE)
+ALL_NODES: Final[tuple[int, ...]] = (*EMCY_NODES, CONTROLLER_NODE)
+NODE_NAMES: Final[dict[int, str]] = {
+    **{n: f"DRIVE{n}" for n in DRIVE_NODES},
+    IMU_NODE: "IMU",
+    GNSS_NODE: "GNSS",
+    REFPOSE_NODE: "REFPOSE",
+    CONTROLLER_NODE: "CONTROLLER",
+}
+
+# Message names of the frames that exist once.
+NMT: Final = "NMT"
+SYNC: Final = "SYNC"
+IMU_ACCEL: Final = "IMU_ACCEL"
+IMU_GYRO: Final = "IMU_GYRO"
+GNSS_VELOCITY: Final = "GNSS_VELOCITY"
+GNSS_POSITION: Final = "GNSS_POSITION"
+REF_POSE: Final = "REF_POSE"
+REF_VELOCITY: Final = "REF_VELOCITY"
+CTRL_DESIRED: Final = "CTRL_DESIRED"
+CTRL_ESTIMATE: Final = "CTRL_ESTIMATE"
+
+# Node-indexed frame kinds and the nodes that have them (name = f"{kind}_{node}").
+NODE_FRAME_KINDS: Final[dict[str, tuple[int, ...]]] = {
+    "TPDO1": DRIVE_NODES,
+    "TPDO2": DRIVE_NODES,
+    "RPDO1": DRIVE_NODES,
+    "EMCY": EMCY_NODES,
+    "HEARTBEAT": ALL_NODES,
+}
+
+
+class DbcError(Exception):
+    """The DBC file is missing or cannot be parsed."""
+
+
+def load_database(path: str | Path | None = None, strict: bool = True) -> Database:
+    """Load a DBC file (default: the packaged ``granite.dbc``); raise DbcError on failure."""
+    p = Path(path) if path is not None else DBC_PATH
+    if not p.is_file():
+        raise DbcError(f"DBC file not found: {p}")
+    try:
+        db = cantools.database.load_file(p, database_format="dbc", strict=strict)
+    except Exception as exc:  # cantools raises several unrelated types on bad input
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise DbcError(f"cannot parse DBC file {p}: {first}") from exc
+    if not isinstance(db, Database):  # pragma: no cover - dbc format always gives a Database
+        raise DbcError(f"cannot parse DBC file {p}: not a CAN database")
+    return db
+
+
+@lru_cache(maxsize=1)
+def default_database() -> Database:
+    """The packaged database, loaded once (treat it as read-only)."""
+    return load_database()
+
+
+@lru_cache(maxsize=1)
+def default_codec() -> Codec:
+    """A shared Codec over the packaged database."""
+    return Codec(default_database())
+
+
+def node_frame_name(kind: str, node: int) -> str:
+    """Name of a node-indexed frame, e.g. ``("EMCY", 10)`` → ``"EMCY_10"``."""
+    try:
+        nodes = NODE_FRAME_KINDS[kind]
+    except KeyError:
+        raise ValueError(
+            f"unknown frame kind {kind!r}; expected one of {sorted(NODE_FRAME_KINDS)}"
+        ) from None
+    if node not in nodes:
+        raise ValueError(f"{kind} frames exist for nodes {nodes}, not for node {node}")
+    return f"{kind}_{node}"
+
+
+def drive_frame_name(kind: str, node: int) -> str:
+    """Name of a drive frame, e.g. ``("TPDO1", 1)`` → ``"TPDO1_1"`` (drives 1–4 only)."""
+    if node not in DRIVE_NODES:
+        raise ValueError(f"drive nodes are {DRIVE_NODES}, not {node}")
+    return node_frame_name(kind, node)
+
+
+def emcy_frame_name(node: int) -> str:
+    """Name of a node's EMCY frame."""
+    return node_frame_name("EMCY", node)
+
+
+def heartbeat_frame_name(node: int) -> str:
+    """Name of a node's heartbeat (and boot-up) frame."""
+    return node_frame_name("HEARTBEAT", node)
+
+
+def frame_id(name: str, db: Database | None = None) -> int:
+    """The 11-bit CAN ID of a message (from the packaged DBC unless ``db`` is given)."""
+    if db is None:
+        return default_codec().frame_id(name)
+    return db.get_message_by_name(name).frame_id
+
+
+def _raw_limits(signal: cantools.database.Signal) -> tuple[float, float]:
+    """Physical values of the smallest and largest raw integers of a signal."""
+    if signal.is_signed:
+        raw_lo, raw_hi = -(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1
+    else:
+        raw_lo, raw_hi = 0, (1 << signal.length) - 1
+    a = raw_lo * signal.scale + signal.offset
+    b = raw_hi * signal.scale + signal.offset
+    return (a, b) if a <= b else (b, a)
+
+
+class Codec:
+    """Fast, saturating encoder/decoder over a cantools database.
+
+    ``encode`` clamps every physical value to the signal's [min, max] (never
+    wraps, never raises on range); ``decode`` returns raw-scaled numbers (no
+    value-table labels). Message objects and signal limits are cached.
+    """
+
+    __slots__ = ("_by_id", "_by_name", "_choices", "_db", "_enc")
+
+    def __init__(self, db: Database | None = None) -> None:
+        self._db = db if db is not None else default_database()
+        self._by_name: dict[str, Message] = {}
+        self._by_id: dict[int, tuple[str, Message]] = {}
+        self._enc: dict[str, tuple[Message, tuple[tuple[str, float, float], ...]]] = {}
+        self._choices: dict[tuple[str, str], dict[str, int]] = {}
+        for msg in self._db.messages:
+            self._by_name[msg.name] = msg
+            self._by_id[msg.frame_id] = (msg.name, msg)
+            limits = []
+            for sig in msg.signals:
+                lo, hi = _raw_limits(sig)
+                if sig.minimum is not None:
+                    lo = max(lo, sig.minimum)
+                if sig.maximum is not None:
+                    hi = min(hi, sig.maximum)
+                limits.append((sig.name, lo, hi))
+                if sig.choices:
+                    self._choices[(msg.name, sig.name)] = {
+                        str(label): int(value) for value, label in sig.choices.items()
+                    }
+            self._enc[msg.name] = (msg, tuple(limits))
+
+    @property
+    def db(self) -> Database:
+        """The wrapped database."""
+        return self._db
+
+    def message(self, name: str) -> Message:
+        """The cantools Message of that name (KeyError if unknown)."""
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"unknown message {name!r}") from None
+
+    def frame_id(self, name: str) -> int:
+        """CAN ID of a message."""
+        return self.message(name).frame_id
+
+    def dlc(self, name: str) -> int:
+        """Data length of a message in bytes."""
+        return self.message(name).length
+
+    def name_of(self, frame_id: int) -> str | None:
+        """Message name for a CAN ID, or None if the ID is not on this bus."""
+        entry = self._by_id.get(frame_id)
+        return entry[0] if entry is not None else None
+
+    def signal_names(self, name: str) -> tuple[str, ...]:
+        """Signal names of a message, in layout order."""
+        self.message(name)
+        return tuple(s for s, _, _ in self._enc[name][1])
+
+    def limits(self, name: str) -> dict[str, tuple[float, float]]:
+        """Saturation limits (physical min, max) per signal of a message."""
+        self.message(name)
+        return {s: (lo, hi) for s, lo, hi in self._enc[name][1]}
+
+    def choice(self, name: str, signal: str, label: str) -> int:
+        """Numeric value of a value-table label, e.g. ``("NMT", "NMT_Command", "Start")`` → 1."""
+        try:
+            return self._choices[(name, signal)][label]
+        except KeyError:
+            raise KeyError(f"no value {label!r} for {name}.{signal}") from None
+
+    def label(self, name: str, signal: str, value: int) -> str | None:
+        """Value-table label of a numeric value, or None."""
+        for lbl, v in self._choices.get((name, signal), {}).items():
+            if v == value:
+                return lbl
+        return None
+
+    def encode(self, name: str, values: Mapping[str, float | int | str]) -> bytes:
+        """Encode physical values, saturating each to its signal's [min, max].
+
+        Every signal of the message must be given (KeyError otherwise); extra keys
+        are ignored; a string is looked up in the signal's value table; NaN raises
+        ValueError.
+        """
+        try:
+            msg, limits = self._enc[name]
+        except KeyError:
+            raise KeyError(f"unknown message {name!r}") from None
+        clamped: dict[str, float | int] = {}
+        for sig, lo, hi in limits:
+            try:
+                v = values[sig]
+            except KeyError:
+                raise KeyError(f"{name}: missing signal {sig!r}") from None
+            if isinstance(v, str):
+                v = self.choice(name, sig, v)
+            if v < lo:
+                v = lo
+            elif v > hi:
+                v = hi
+            elif v != v:
+                raise ValueError(f"{name}.{sig}: cannot encode NaN")
+            clamped[sig] = v
+        return msg.encode(clamped, scaling=True, strict=False)
+
+    def decode(
+        self, frame_id: int, data: bytes | bytearray
+    ) -> tuple[str, dict[str, float | int]] | None:
+        """Decode a frame to ``(name, physical values)``; None for an ID not on this bus.
+
+        Raises cantools' DecodeError if ``data`` is shorter than the message.
+        """
+        entry = self._by_id.get(frame_id)
+        if entry is None:
+            return None
+        name, msg = entry
+        return name, msg.decode_simple(bytes(data), False, True)  # type: ignore[return-value]
