@@ -165,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("openloop", help="constant voltages, no controller")
     _add_scenario_args(p)
-    p.add_argument("--voltage", required=True, metavar="U1,U2,U3,U4")
+    p.add_argument("--voltage", required=True, metavar="U1,U2,U3,U4",
+                   help="volts per wheel FL,FR,RL,RR; write --voltage=-8,8,-8,8 for negatives")
     p.add_argument("--duration", required=True, type=float, metavar="S")
     p.add_argument("--out", required=True, metavar="DIR")
     p.set_defaults(func=cmd_openloop)

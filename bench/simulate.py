@@ -16,7 +16,8 @@ from bench.metrics import quality_indexes
 from bench.plant.plant import Plant
 from bench.scenario import Scenario
 from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder, plant_row
-from controllers.estimator import Estimator, IdealEstimator, SensorSample
+from controllers.config import Geometry
+from controllers.estimator import Estimator, IdealEstimator, PlatformEstimate, SensorSample
 from controllers.trajectory import DesiredTrajectory
 from controllers.wheel_law import WheelController
 
@@ -33,6 +34,23 @@ class RunResult:
     recorder: Recorder
     energy_ledger: dict[str, float]
     wall_time: float = math.nan
+
+
+def estimate_sd(est: PlatformEstimate, geometry: Geometry) -> list[float]:
+    """1-sigma of v_x, v_y, Omega and of each wheel's slip estimate (NaN without covariance).
+
+    Uses the estimator's ``cov`` (ordered v_x, v_y, Omega first) when present.
+    """
+    cov = est.cov
+    if cov is None:
+        return [math.nan] * 7
+    var_vx, var_vy, var_om = float(cov[0, 0]), float(cov[1, 1]), float(cov[2, 2])
+    c_vo = float(cov[0, 2])
+    sd = [math.sqrt(max(v, 0.0)) for v in (var_vx, var_vy, var_om)]
+    # s_ix = v_x - Omega y_i - r omega_i: the encoder term is known
+    for y in geometry.wheel_y:
+        sd.append(math.sqrt(max(var_vx - 2 * y * c_vo + y * y * var_om, 0.0)))
+    return sd
 
 
 def run_steps(trajectory: DesiredTrajectory, Ts: float) -> int:
@@ -65,7 +83,8 @@ def run_direct(scenario: Scenario, controller: str, *, plant: Plant | None = Non
                                             reference_pose=(snap.X, snap.Y, snap.psi)))
         out = law.step(d.v_x, d.Omega, snap.omega, est)
         rec.add(plant_row(snap) + [d.X, d.Y, d.psi, d.v_x, d.Omega, *out.omega_d, *out.error,
-                                   *out.u, *out.slip_hat, est.v_x, est.v_y, est.Omega])
+                                   *out.u, *out.slip_hat, est.v_x, est.v_y, est.Omega,
+                                   *estimate_sd(est, scenario.robot.geometry)])
         if k == n:
             break
         plant.step(u_active, Ts)

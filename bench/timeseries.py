@@ -23,8 +23,9 @@ PLANT_COLUMNS = (["t", "X", "Y", "psi", "vx", "vy", "Omega"] + _wheel_cols("omeg
 
 CONTROL_COLUMNS = (["X_d", "Y_d", "psi_d", "vx_d", "Omega_d"] + _wheel_cols("omega_d")
                    + _wheel_cols("e") + _wheel_cols("u_cmd") + _wheel_cols("shat")
-                   + ["vx_hat", "vy_hat", "Omega_hat"])
-"""What the controller wanted and estimated."""
+                   + ["vx_hat", "vy_hat", "Omega_hat", "vx_hat_sd", "vy_hat_sd", "Omega_hat_sd"]
+                   + _wheel_cols("shat_sd"))
+"""What the controller wanted and estimated (``*_sd``: the estimator's 1-sigma, NaN if none)."""
 
 
 def plant_row(s: PlantSnapshot) -> list[float]:

@@ -3,7 +3,8 @@
 State vector ``y`` (plain list of floats, see the index constants below):
 CoM velocity in {A} (v_Cx, v_Cy), yaw rate Omega, wheel speeds omega_1..4,
 motor currents i_1..4, pose of A (X, Y, psi), and quadratures that integrate the
-energy ledger's flows (they never feed back).
+energy ledger's flows and the wheel angles the encoders count (they never feed
+back).
 
 The normal forces ``Fz`` and patch radii ``rho`` are inputs: MODEL.md breaks the
 algebraic loop between load transfer and tyre forces with the previous value of
@@ -25,7 +26,8 @@ X, Y, PSI = 11, 12, 13
 E_ABS0 = 14  # integral of |u_i i_i| per wheel, 14..17 (the paper's energy)
 E_IN0 = 18  # integral of u_i i_i per wheel (signed electric energy in), 18..21
 Q_COPPER, Q_GEAR, Q_SLIP, Q_ROLL, Q_SPIN = 22, 23, 24, 25, 26
-N_STATE = 27
+THETA0 = 27  # wheel spin angles 27..30 (rad), what the encoders count
+N_STATE = 31
 N_DYN = 11  # the stiff part: v_Cx, v_Cy, Omega, omega_1..4, i_1..4
 
 
@@ -91,6 +93,7 @@ def rhs(p: PlantConstants, y: list[float], u_cmd: list[float], Fz: list[float],
         s_x = vjx - rw
         den_x = max(abs(vjx), v_eps)
         lam = (rw - vjx) / max(abs(rw), den_x)
+        lam = 1.0 if lam > 1.0 else (-1.0 if lam < -1.0 else lam)  # as tyre.slip_ratio
         tan_a = -vjy / den_x
         mu = max(p.mu_s[j] * (1.0 - p.eps_r * math.hypot(s_x, vjy)), p.mu_k[j])
         Fx, Fy = dugoff(lam, tan_a, mu, fz, p.C_s, p.C_alpha)
@@ -98,6 +101,7 @@ def rhs(p: PlantConstants, y: list[float], u_cmd: list[float], Fz: list[float],
         Mr = p.f_r * r * fz * math.tanh(p.k_roll * w)
         torque = G_t * cur
         dy[W0 + j] = (torque - r * Fx - Mr) * inv_Iw
+        dy[THETA0 + j] = w
         emf = K_emf * w
         uj = u_cmd[j]
         limited = False

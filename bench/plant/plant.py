@@ -19,6 +19,7 @@ from bench.plant.dynamics import (
     Q_ROLL,
     Q_SLIP,
     Q_SPIN,
+    THETA0,
     VCX,
     VCY,
     W0,
@@ -56,8 +57,10 @@ class PlantSnapshot:
     torque: tuple[float, ...]  # driving torque eta n k_m i
     power: tuple[float, ...]  # |u i|
     energy: tuple[float, ...]  # integral of |u i| per wheel
-    ax: float  # acceleration of the centre of mass in {A}
+    ax: float  # inertial acceleration of the centre of mass, in {A} axes (m/s^2)
     ay: float
+    Omega_dot: float  # yaw acceleration (rad/s^2)
+    theta: tuple[float, ...]  # wheel spin angles (rad), what the encoders count
 
 
 def initial_state() -> list[float]:
@@ -124,7 +127,8 @@ class Plant:
     def snapshot(self) -> PlantSnapshot:
         """The full true state now (one extra RHS evaluation for the contact forces)."""
         p, y = self.p, self.y
-        Fz, c = self.contact()
+        Fz, rho = self._loads()
+        dy, c = rhs(p, y, self.u_cmd, Fz, rho)
         u = c.u
         cur = tuple(y[I0:I0 + 4])
         Om = y[OMEGA]
@@ -137,7 +141,8 @@ class Plant:
             torque=tuple(p.torque_per_amp * i for i in cur),
             power=tuple(abs(a * b) for a, b in zip(u, cur, strict=True)),
             energy=tuple(y[E_ABS0:E_ABS0 + 4]),
-            ax=c.sum_Fx / p.m, ay=c.sum_Fy / p.m,
+            ax=c.sum_Fx / p.m, ay=c.sum_Fy / p.m, Omega_dot=dy[OMEGA],
+            theta=tuple(y[THETA0:THETA0 + 4]),
         )
 
     # energy bookkeeping -------------------------------------------------------------

@@ -23,8 +23,13 @@ def smooth_sign(x: float, k: float) -> float:
 
 
 def slip_ratio(v_ix: float, r_omega: float, v_eps: float) -> float:
-    """lambda = (r w - v_ix)/max(|r w|, |v_ix|, v_eps), in [-1, 1], > 0 while driving."""
-    return (r_omega - v_ix) / max(abs(r_omega), abs(v_ix), v_eps)
+    """lambda = (r w - v_ix)/max(|r w|, |v_ix|, v_eps), clamped to [-1, 1], > 0 while driving.
+
+    The clamp matters when the wheel turns against its travel (in-place turns):
+    the ratio would reach 2 and Dugoff's (1 - |lambda|) would change sign.
+    """
+    lam = (r_omega - v_ix) / max(abs(r_omega), abs(v_ix), v_eps)
+    return min(max(lam, -1.0), 1.0)
 
 
 def slip_angle_tan(v_ix: float, v_iy: float, v_eps: float) -> float:

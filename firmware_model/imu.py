@@ -1,0 +1,153 @@
+"""IMU firmware model: specific force and angular rate at the sensor's mounting point.
+
+The plant gives the inertial acceleration of the centre of mass C (in {A} axes),
+the yaw rate and the yaw acceleration; the IMU sits at a point P of the rigid
+platform (default: point A). Horizontal ground, no roll or pitch (MODEL.md), so
+the true angular rate is (0, 0, Omega) and the true specific force is the
+horizontal acceleration of P plus +g along z (an accelerometer at rest reads +g
+up).
+
+Error model, per axis and per sample (one sample per ``measure`` call, at
+``rate_hz``):
+
+    y = (1 + k) * y_true + b + w,  then quantised to the LSB
+
+* k: constant scale-factor error, uniform in +-scale_factor_max (drawn once);
+* b: bias, uniform in +-bias_max at power-up, then a random walk
+  b += bias_rw * sqrt(1/rate) * N(0, 1) every sample;
+* w: white noise, sigma = noise_density * sqrt(rate) (a white noise of
+  one-sided density N sampled at rate f has variance N^2 f);
+* quantisation: rounding to gyro_lsb / accel_lsb (defaults: the DBC's LSBs).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+DEG = math.pi / 180.0
+G_STANDARD = 9.80665  # m/s^2, for ug -> m/s^2
+MICRO_G = 1e-6 * G_STANDARD
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """IMU mounting point in {A} and error parameters (SI units)."""
+
+    mount_x: float = 0.0  # m, sensor position in {A} (default: point A)
+    mount_y: float = 0.0
+    mount_z: float = 0.0  # m; no effect without roll/pitch, kept for the record
+    rate_hz: float = 200.0  # samples per second (= the control rate by default)
+    gyro_noise_density: float = 0.004 * DEG  # rad/s/sqrt(Hz)  (0.004 deg/s/sqrt(Hz))
+    gyro_bias_max: float = 0.5 * DEG  # rad/s, power-up bias drawn in +-max
+    # rad/s/sqrt(s): rate random walk ~ 120 deg/h/sqrt(h), a consumer/industrial MEMS
+    # figure; conservative next to the bias instability of a 0.004 deg/s/sqrt(Hz) part.
+    gyro_bias_rw: float = 1e-5
+    accel_noise_density: float = 100.0 * MICRO_G  # m/s^2/sqrt(Hz)  (100 ug/sqrt(Hz))
+    accel_bias_max: float = 0.02  # m/s^2, power-up bias drawn in +-max
+    # m/s^2/sqrt(s): acceleration random walk, ~0.006 m/s^2 drift per hour, MEMS class.
+    accel_bias_rw: float = 1e-4
+    scale_factor_max: float = 0.002  # -, |k| <= 0.2 % per axis
+    gyro_lsb: float = 0.0002  # rad/s, DBC IMU_GYRO scaling
+    accel_lsb: float = 0.0005  # m/s^2, DBC IMU_ACCEL scaling
+
+    def __post_init__(self) -> None:
+        """Reject non-positive rates and negative error magnitudes."""
+        if not self.rate_hz > 0:
+            raise ValueError(f"imu rate_hz must be > 0, got {self.rate_hz!r}")
+        for name in ("gyro_noise_density", "gyro_bias_max", "gyro_bias_rw",
+                     "accel_noise_density", "accel_bias_max", "accel_bias_rw",
+                     "scale_factor_max", "gyro_lsb", "accel_lsb"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"imu {name} must be >= 0, got {getattr(self, name)!r}")
+
+    @property
+    def gyro_sigma(self) -> float:
+        """White-noise sigma of one gyro sample (rad/s)."""
+        return self.gyro_noise_density * math.sqrt(self.rate_hz)
+
+    @property
+    def accel_sigma(self) -> float:
+        """White-noise sigma of one accelerometer sample (m/s^2)."""
+        return self.accel_noise_density * math.sqrt(self.rate_hz)
+
+
+def specific_force_at(mount_x: float, mount_y: float, com_x: float, com_y: float,
+                      a_Cx: float, a_Cy: float, Omega: float, Omega_dot: float,
+                      g: float = 9.81) -> Vec3:
+    """Specific force at P = (mount_x, mount_y) in {A} axes, from the CoM acceleration.
+
+    Rigid body in the plane: a_P = a_C + Omega_dot z x r_CP - Omega^2 r_CP with
+    r_CP = P - C; the z component is +g (gravity seen by an accelerometer).
+    """
+    rx, ry = mount_x - com_x, mount_y - com_y
+    w2 = Omega * Omega
+    return (a_Cx - Omega_dot * ry - w2 * rx, a_Cy + Omega_dot * rx - w2 * ry, g)
+
+
+def _quantise(v: np.ndarray, lsb: float) -> np.ndarray:
+    return np.round(v / lsb) * lsb if lsb > 0 else v
+
+
+class Imu:
+    """One IMU: call ``measure`` once per sample period (1/rate_hz)."""
+
+    def __init__(self, cfg: ImuConfig, rng: np.random.Generator | None,
+                 com_x: float = 0.0, com_y: float = 0.0, *, ideal: bool = False,
+                 g: float = 9.81) -> None:
+        """Draw the power-up biases and scale factors (none when ``ideal``)."""
+        self.cfg = cfg
+        self.ideal = ideal
+        self.com_x, self.com_y, self.g = com_x, com_y, g
+        if rng is None:
+            if not ideal:
+                raise ValueError("a non-ideal Imu needs a numpy Generator")
+            rng = np.random.default_rng(0)
+        self.rng = rng
+        if ideal:
+            z = np.zeros(3)
+            self.accel_bias, self.gyro_bias = z.copy(), z.copy()
+            self.accel_scale, self.gyro_scale = z.copy(), z.copy()
+        else:
+            self.accel_bias = rng.uniform(-cfg.accel_bias_max, cfg.accel_bias_max, 3)
+            self.gyro_bias = rng.uniform(-cfg.gyro_bias_max, cfg.gyro_bias_max, 3)
+            self.accel_scale = rng.uniform(-cfg.scale_factor_max, cfg.scale_factor_max, 3)
+            self.gyro_scale = rng.uniform(-cfg.scale_factor_max, cfg.scale_factor_max, 3)
+        self.samples = 0
+
+    def true_values(self, ax: float, ay: float, Omega: float, Omega_dot: float
+                    ) -> tuple[Vec3, Vec3]:
+        """Error-free specific force and angular rate at the mounting point."""
+        c = self.cfg
+        f = specific_force_at(c.mount_x, c.mount_y, self.com_x, self.com_y, ax, ay, Omega,
+                              Omega_dot, self.g)
+        return f, (0.0, 0.0, float(Omega))
+
+    def measure(self, ax: float, ay: float, Omega: float, Omega_dot: float
+                ) -> tuple[Vec3, Vec3]:
+        """One sample: (specific force xyz in m/s^2, angular rate xyz in rad/s), sensor axes.
+
+        ``ax, ay``: inertial acceleration of C in {A} axes; ``Omega``, ``Omega_dot``:
+        yaw rate and yaw acceleration of the platform.
+        """
+        f_true, w_true = self.true_values(ax, ay, Omega, Omega_dot)
+        self.samples += 1
+        if self.ideal:
+            return f_true, w_true
+        c = self.cfg
+        n = self.rng.standard_normal(12)
+        f = ((1.0 + self.accel_scale) * np.asarray(f_true) + self.accel_bias
+             + c.accel_sigma * n[0:3])
+        w = ((1.0 + self.gyro_scale) * np.asarray(w_true) + self.gyro_bias
+             + c.gyro_sigma * n[3:6])
+        step = math.sqrt(1.0 / c.rate_hz)
+        self.accel_bias = self.accel_bias + c.accel_bias_rw * step * n[6:9]
+        self.gyro_bias = self.gyro_bias + c.gyro_bias_rw * step * n[9:12]
+        fq = _quantise(f, c.accel_lsb)
+        wq = _quantise(w, c.gyro_lsb)
+        return ((float(fq[0]), float(fq[1]), float(fq[2])),
+                (float(wq[0]), float(wq[1]), float(wq[2])))
