@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from collections.abc import Sequence
@@ -32,6 +33,18 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress on the terminal")
 
 
+def _add_bus_args(p: argparse.ArgumentParser, mode_default: str = "lockstep") -> None:
+    from bench.bus import INTERFACES
+
+    p.add_argument("--bus", default="virtual",
+                   help=f"python-can interface: {', '.join(INTERFACES)}")
+    p.add_argument("--channel", metavar="NAME", help="bus channel (default per interface)")
+    p.add_argument("--mode", default=mode_default, choices=("lockstep", "realtime"),
+                   help=f"time model (default {mode_default})")
+    p.add_argument("--dbc", metavar="FILE", help="bus definition (default: packaged granite.dbc)")
+    p.add_argument("--trace-channel", default="can0", help="channel name in trace.log")
+
+
 def _progress(quiet: bool, label: str):
     if quiet or not sys.stderr.isatty():
         return None
@@ -54,46 +67,149 @@ def _check_controller(letter: str) -> str:
     return key
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _codec(args: argparse.Namespace):
+    """The DBC codec: the packaged granite.dbc or --dbc FILE."""
+    import dbc
+
+    path = getattr(args, "dbc", None)
+    return dbc.Codec(dbc.load_database(path)) if path else dbc.default_codec()
+
+
+def _bus_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path):
+    """One controller over the bus in this process; returns (metrics, BusRun)."""
+    from bench.can_run import run_on_bus
+
+    show = _progress(args.quiet, f"controller {letter}")
+    progress = None
+    if show is not None:
+        def progress(k: int, n: int) -> None:
+            if k % 100 == 0:
+                show(k * sc.control.Ts, n * sc.control.Ts)
+    res = run_on_bus(sc, letter, interface=args.bus, channel=args.channel, mode=args.mode,
+                     trace_path=out / "trace.log", trace_channel=args.trace_channel,
+                     progress=progress, codec=_codec(args))
+    if show is not None:
+        show(1.0, 1.0)
+    res.timeseries.write_csv(out / "timeseries.csv")
+    metrics = {**res.metrics, "controller": letter, "wall_time_s": res.wall_time,
+               "mode": args.mode, "bus_interface": args.bus,
+               "outcome": {"exit_code": res.outcome.exit_code, "reason": res.outcome.reason,
+                           "cycles": res.outcome.cycles},
+               "bus_stats": res.bus_stats}
+    write_json(out / "metrics.json", metrics)
+    return metrics, res
+
+
+def _direct_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path):
     from bench.simulate import run_direct
 
+    res = run_direct(sc, letter, progress=_progress(args.quiet, f"controller {letter}"))
+    res.recorder.write_csv(out / "timeseries.csv")
+    metrics = {**res.metrics, "controller": letter, "wall_time_s": res.wall_time,
+               "mode": "direct"}
+    write_json(out / "metrics.json", metrics)
+    write_json(out / "summary.json", {"params": sc.to_dict(), "energy": res.energy_ledger})
+    return metrics, None
+
+
+def _one(args: argparse.Namespace, sc: Scenario, letter: str, out: Path) -> tuple[dict, int]:
+    if args.direct:
+        metrics, _ = _direct_run(args, sc, letter, out)
+        return metrics, 0
+    metrics, res = _bus_run(args, sc, letter, out)
+    code = res.outcome.exit_code
+    if code != 0:
+        print(f"skidbench: controller {letter} stopped: {res.outcome.reason}", file=sys.stderr)
+    return metrics, code
+
+
+def cmd_run(args: argparse.Namespace) -> int:
     sc = _scenario(args)
     letter = _check_controller(args.controller)
     out = out_dir(args.out)
-    res = run_direct(sc, letter, progress=_progress(args.quiet, f"controller {letter}"))
-    res.recorder.write_csv(out / "timeseries.csv")
-    write_json(out / "metrics.json", {**res.metrics, "controller": letter,
-                                      "wall_time_s": res.wall_time})
-    write_json(out / "summary.json", {"params": sc.to_dict(), "energy": res.energy_ledger})
-    print(format_text({letter: res.metrics}))
-    print(f"wrote {out / 'metrics.json'} and {out / 'timeseries.csv'}")
-    return 0
+    metrics, code = _one(args, sc, letter, out)
+    if "e_p_max" in metrics:
+        print(format_text({letter: metrics}))
+    print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'}"
+          + ("" if args.direct else f", {out / 'trace.log'}"))
+    return code
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from bench.simulate import run_direct
-
     sc = _scenario(args)
     out = out_dir(args.out)
-    results = {}
+    results, worst = {}, 0
     for letter in CONTROLLERS:
-        res = run_direct(sc, letter, progress=_progress(args.quiet, f"controller {letter}"))
-        sub = out_dir(out / letter)
-        res.recorder.write_csv(sub / "timeseries.csv")
-        write_json(sub / "metrics.json", {**res.metrics, "controller": letter,
-                                          "wall_time_s": res.wall_time})
-        results[letter] = res.metrics
+        metrics, code = _one(args, sc, letter, out_dir(out / letter))
+        worst = max(worst, code)
+        if code != 0 or "e_p_max" not in metrics:
+            continue
+        results[letter] = {k: v for k, v in metrics.items()
+                           if k not in ("bus_stats", "outcome")}
         if not args.quiet:
-            print(f"controller {letter}: {res.wall_time:.2f} s wall, "
-                  f"{res.metrics['T'] / res.wall_time:.1f}x real time", file=sys.stderr)
+            print(f"controller {letter}: {metrics['wall_time_s']:.2f} s wall, "
+                  f"{metrics['T'] / metrics['wall_time_s']:.1f}x real time", file=sys.stderr)
     write_json(out / "metrics.json", results)
-    write_json(out / "summary.json", {"params": sc.to_dict()})
+    write_json(out / "summary.json", {"params": sc.to_dict(),
+                                      "loop": "direct" if args.direct else
+                                      f"{args.bus} bus, {args.mode}"})
     (out / "table.md").write_text(format_markdown(results))
     (out / "table.csv").write_text(format_csv(results))
     print("Quality indexes (the paper's Table 5)")
     print(format_text(results))
     print(f"wrote {out / 'metrics.json'}, {out / 'table.md'}, {out / 'table.csv'}")
+    return worst
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from bench.can_run import serve_plant
+
+    sc = _scenario(args)
+    codec = _codec(args)
+    print(f"emulated robot on {args.bus} {args.channel or '(default channel)'}, {args.mode}; "
+          "Ctrl-C or SIGTERM stops it", file=sys.stderr)
+    with contextlib.suppress(KeyboardInterrupt, asyncio.CancelledError):
+        asyncio.run(serve_plant(sc, args.bus, args.channel, args.mode, codec=codec))
+    print("emulated robot stopped", file=sys.stderr)
     return 0
+
+
+def cmd_controller(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from bench.can_run import bus_metrics, serve_controller
+    from controllers.candump import TraceWriter
+    from controllers.node import CONTROL_LOG_COLUMNS
+
+    sc = _scenario(args)
+    letter = _check_controller(args.controller)
+    codec = _codec(args)
+    out = out_dir(args.out) if args.out else None
+    trace = TraceWriter(out / "trace.log", args.trace_channel) if out else None
+    log = Recorder(CONTROL_LOG_COLUMNS)
+    try:
+        outcome = asyncio.run(serve_controller(sc, letter, args.bus, args.channel, args.mode,
+                                               trace, log, codec=codec))
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        print("skidbench: interrupted; drives stopped safely", file=sys.stderr)
+        return 130
+    finally:
+        if trace is not None:
+            trace.close()
+    if out is not None:
+        log.write_csv(out / "timeseries.csv")
+        metrics = bus_metrics(log) if len(log) > 1 else {}
+        write_json(out / "metrics.json", {**metrics, "controller": letter,
+                                          "outcome": {"exit_code": outcome.exit_code,
+                                                      "reason": outcome.reason,
+                                                      "cycles": outcome.cycles}})
+        if metrics:
+            print(format_text({letter: metrics}))
+    print(f"controller {letter}: {outcome.reason} after {outcome.cycles} cycles",
+          file=sys.stderr)
+    return outcome.exit_code
 
 
 def _voltages(text: str) -> list[float]:
@@ -154,14 +270,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="run A-D on the paper manoeuvre, write metrics.json")
     _add_scenario_args(p)
+    _add_bus_args(p)
+    p.add_argument("--direct", action="store_true", help="direct loop, no bus")
     p.add_argument("--out", required=True, metavar="DIR")
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("run", help="run one controller")
+    p = sub.add_parser("run", help="run one controller against the emulated robot")
     _add_scenario_args(p)
+    _add_bus_args(p)
     p.add_argument("--controller", required=True, metavar="X", help="A, B, C or D")
+    p.add_argument("--direct", action="store_true", help="direct loop, no bus")
     p.add_argument("--out", required=True, metavar="DIR")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("plant", help="only the emulated robot on a bus (until Ctrl-C/SIGTERM)")
+    _add_scenario_args(p)
+    _add_bus_args(p, mode_default="realtime")
+    p.set_defaults(func=cmd_plant)
+
+    p = sub.add_parser("controller", help="only the controller node (for the robot)")
+    _add_scenario_args(p)
+    _add_bus_args(p)
+    p.add_argument("--controller", required=True, metavar="X", help="A, B, C or D")
+    p.add_argument("--out", metavar="DIR", help="write trace.log, metrics.json, timeseries.csv")
+    p.set_defaults(func=cmd_controller)
 
     p = sub.add_parser("openloop", help="constant voltages, no controller")
     _add_scenario_args(p)
@@ -179,12 +311,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: exit 0 on success, 2 on bad input, 1 on a failed run."""
+    from bench.bus import BusError
     from controllers.trajectory import TrajectoryError
+    from dbc import DbcError
 
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (UsageError, ScenarioError, TrajectoryError) as exc:
+    except (UsageError, ScenarioError, TrajectoryError, BusError, DbcError) as exc:
         print(f"skidbench: error: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:

@@ -33,7 +33,8 @@ def quality_indexes(ts: Mapping[str, np.ndarray], energy: np.ndarray | None = No
     """All MODEL.md indexes from sampled columns.
 
     ``ts`` needs: t, omega1..4, omega_d1..4, vx, vx_d, Omega, Omega_d, X, Y, X_d, Y_d,
-    P1..4 (|u i|). ``energy``: exact E_i per wheel (J), optional. Columns that are
+    P1..4 (|u i|); optional E1..4 (the plant's running integral of |u i|, used for E_i).
+    ``energy``: exact E_i per wheel (J), optional, wins over the columns. Columns that are
     missing (e.g. a replayed trace without the reference pose) give NaN indexes.
     """
     t = np.asarray(ts["t"], dtype=float)
@@ -78,9 +79,15 @@ def quality_indexes(ts: Mapping[str, np.ndarray], energy: np.ndarray | None = No
         out["eps_p"] = float(_integral(t, ep))
 
     P = wheels("P")
+    E_cum = wheels("E")
     if P is not None:
         per_wheel["P_max"] = np.nanmax(P, axis=0).tolist()
-        E = (np.asarray(energy, dtype=float) if energy is not None else _integral(t, P))
+        if energy is not None:
+            E = np.asarray(energy, dtype=float)
+        elif E_cum is not None and len(t) > 1:
+            E = E_cum[-1] - E_cum[0]  # the plant's exact integral of |u i|
+        else:
+            E = _integral(t, P)
         per_wheel["E"] = [float(x) for x in E]
     else:
         per_wheel["P_max"] = per_wheel["E"] = nan4

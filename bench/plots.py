@@ -74,7 +74,7 @@ def _time(cols: Columns) -> tuple[np.ndarray, str]:
 
 
 def _note(ax: Axes, text: str) -> None:
-    """Replace a panel's content by a centred note."""
+    """Replace a panel's content by a centred note (panels do not share axes)."""
     ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center",
             fontsize=10, color="0.35", wrap=True,
             bbox={"boxstyle": "round", "fc": "0.96", "ec": "0.7"})
@@ -233,7 +233,7 @@ def plot_controller(cols: Columns, name: str, phases: Phases, out: str | Path) -
     (e) Fz1..4, (f) sx1..4, (g) i1..4, (h) P1..4; one shared legend on top.
     """
     t, xlabel = _time(cols)
-    fig, axs = plt.subplots(3, 3, figsize=(15, 10.5), layout="constrained", sharex=True)
+    fig, axs = plt.subplots(3, 3, figsize=(15, 10.5), layout="constrained")
     fig.suptitle(f"Controller {name}: wheel and platform signals (paper Figures 6-9)",
                  fontsize=13)
     a = axs.ravel()
@@ -252,8 +252,6 @@ def plot_controller(cols: Columns, name: str, phases: Phases, out: str | Path) -
     _wheel_panel(a[7], cols, t, xlabel, ["i"], "(g) motor currents i_i", "i_i (A)", phases)
     _wheel_panel(a[8], cols, t, xlabel, ["P"], "(h) electric power P_i = |u_i i_i|",
                  "P_i (W)", phases)
-    for ax in a:  # sharex hides inner tick labels; keep the time label on every drawn panel
-        ax.tick_params(labelbottom=True)
     fig.legend(handles=_wheel_handles() + _phase_handles(phases), loc="outside lower center",
                ncol=7, fontsize=9.5, frameon=False)
     return _save(fig, out)
@@ -295,7 +293,7 @@ def _estimate_panel(ax: Axes, cols: Columns, t: np.ndarray, xlabel: str, est: st
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(True, lw=0.4, alpha=0.6)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="best", fontsize=8)
 
 
 def plot_estimator(cols: Columns, name: str, phases: Phases, out: str | Path) -> Path:
@@ -304,7 +302,7 @@ def plot_estimator(cols: Columns, name: str, phases: Phases, out: str | Path) ->
     The slip estimate is the controller's filtered, bounded ŝ_ix (shat); truth is sx.
     """
     t, xlabel = _time(cols)
-    fig, axs = plt.subplots(3, 2, figsize=(14, 10.5), layout="constrained", sharex=True)
+    fig, axs = plt.subplots(3, 2, figsize=(14, 10.5), layout="constrained")
     fig.suptitle(f"Controller {name}: estimates vs plant truth (slip panels laid out "
                  "as the wheels: front row on top)", fontsize=13)
     a = axs.ravel()
@@ -318,8 +316,6 @@ def plot_estimator(cols: Columns, name: str, phases: Phases, out: str | Path) ->
                         f"({'cdef'[j]}) slip velocity s_{j + 1}x, wheel {WHEEL_LABELS[j]}",
                         f"s_{j + 1}x (m/s)", WHEEL_COLORS[j], phases,
                         r"$\hat{s}$ (filtered, bounded)")
-    for ax in a:
-        ax.tick_params(labelbottom=True)
     if phases:
         fig.legend(handles=_phase_handles(phases), loc="outside lower center", ncol=3,
                    fontsize=9.5, frameon=False)

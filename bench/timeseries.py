@@ -18,8 +18,10 @@ def _wheel_cols(prefix: str) -> list[str]:
 PLANT_COLUMNS = (["t", "X", "Y", "psi", "vx", "vy", "Omega"] + _wheel_cols("omega")
                  + _wheel_cols("i") + _wheel_cols("u") + _wheel_cols("Fz") + _wheel_cols("Fx")
                  + _wheel_cols("Fy") + _wheel_cols("sx") + _wheel_cols("lam")
-                 + _wheel_cols("alpha") + _wheel_cols("M") + _wheel_cols("P") + ["ax", "ay"])
-"""Plant truth (SI; wheel order 1 FL, 2 FR, 3 RL, 4 RR); M = driving torque, P = |u i|."""
+                 + _wheel_cols("alpha") + _wheel_cols("M") + _wheel_cols("P") + _wheel_cols("E")
+                 + ["ax", "ay"])
+"""Plant truth (SI; wheel order 1 FL, 2 FR, 3 RL, 4 RR); M = driving torque, P = |u i|,
+E = its exact time integral since the start (J)."""
 
 CONTROL_COLUMNS = (["X_d", "Y_d", "psi_d", "vx_d", "Omega_d"] + _wheel_cols("omega_d")
                    + _wheel_cols("e") + _wheel_cols("u_cmd") + _wheel_cols("shat")
@@ -31,7 +33,7 @@ CONTROL_COLUMNS = (["X_d", "Y_d", "psi_d", "vx_d", "Omega_d"] + _wheel_cols("ome
 def plant_row(s: PlantSnapshot) -> list[float]:
     """One row of PLANT_COLUMNS from a snapshot."""
     return [s.t, s.X, s.Y, s.psi, s.vx, s.vy, s.Omega, *s.omega, *s.current, *s.u, *s.Fz,
-            *s.Fx, *s.Fy, *s.sx, *s.lam, *s.alpha, *s.torque, *s.power, s.ax, s.ay]
+            *s.Fx, *s.Fy, *s.sx, *s.lam, *s.alpha, *s.torque, *s.power, *s.energy, s.ax, s.ay]
 
 
 class Recorder:

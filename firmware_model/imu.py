@@ -18,6 +18,10 @@ Error model, per axis and per sample (one sample per ``measure`` call, at
 * w: white noise, sigma = noise_density * sqrt(rate) (a white noise of
   one-sided density N sampled at rate f has variance N^2 f);
 * quantisation: rounding to gyro_lsb / accel_lsb (defaults: the DBC's LSBs).
+
+``measure`` takes the motion the sensor is to report: the instantaneous values
+or, as a MEMS IMU with an averaging decimation filter
+reports, the mean over its sample period (``interval_mean_motion``).
 """
 
 from __future__ import annotations
@@ -87,6 +91,26 @@ def specific_force_at(mount_x: float, mount_y: float, com_x: float, com_y: float
     rx, ry = mount_x - com_x, mount_y - com_y
     w2 = Omega * Omega
     return (a_Cx - Omega_dot * ry - w2 * rx, a_Cy + Omega_dot * rx - w2 * ry, g)
+
+
+def interval_mean_motion(dt: float, vx0: float, vy0: float, Omega0: float, vx1: float,
+                         vy1: float, Omega1: float, com_x: float, com_y: float
+                         ) -> tuple[float, float, float, float]:
+    """Mean (a_Cx, a_Cy, Omega, Omega_dot) over a sample period, from the velocities at A.
+
+    What an IMU with a boxcar averaging/decimation filter sees: the mean inertial
+    acceleration of C in {A} axes, a_C = dv_C/dt + Omega z x v_C, from the
+    velocity change over ``dt`` (second-order accurate), and the mean yaw rate
+    and yaw acceleration. Feed the result to ``Imu.measure``. Unlike the
+    instantaneous force balance of a stiff plant, it is exactly consistent with
+    the integrated motion.
+    """
+    vcx0, vcy0 = vx0 - Omega0 * com_y, vy0 + Omega0 * com_x
+    vcx1, vcy1 = vx1 - Omega1 * com_y, vy1 + Omega1 * com_x
+    om = 0.5 * (Omega0 + Omega1)
+    ax = (vcx1 - vcx0) / dt - om * 0.5 * (vcy0 + vcy1)
+    ay = (vcy1 - vcy0) / dt + om * 0.5 * (vcx0 + vcx1)
+    return ax, ay, om, (Omega1 - Omega0) / dt
 
 
 def _quantise(v: np.ndarray, lsb: float) -> np.ndarray:

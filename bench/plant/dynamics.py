@@ -63,44 +63,54 @@ def applied_voltage(p: PlantConstants, u_cmd: float, omega: float) -> float:
 
 
 def rhs(p: PlantConstants, y: list[float], u_cmd: list[float], Fz: list[float],
-        rho: list[float]) -> tuple[list[float], WheelContact]:
+        rho: list[float], full: bool = True) -> tuple[list[float], WheelContact | None]:
     """dy/dt for commanded voltages ``u_cmd`` and normal forces ``Fz``; also the contact state.
 
     The drive's current limiter acts continuously: the applied voltage follows
-    the wheel speed inside the step (:func:`applied_voltage`).
+    the wheel speed inside the step (:func:`applied_voltage`). ``full=False``
+    skips building the contact record (the integrator's second stage needs only
+    dy/dt); the physics is the same.
     """
     vcx, vcy, Om = y[VCX], y[VCY], y[OMEGA]
-    r, v_eps = p.r, p.v_eps
+    r, v_eps, R_a, eps_r = p.r, p.v_eps, p.R_a, p.eps_r
+    C_s, C_alpha, f_r, k_roll = p.C_s, p.C_alpha, p.f_r, p.k_roll
+    arm_x, arm_y, mu_s, mu_k = p.dx, p.dy, p.mu_s, p.mu_k
     G_t = p.eta * p.n * p.k_m
     K_emf = p.k_e * p.n
     inv_Iw = 1.0 / p.I_w
     inv_La = 1.0 / p.L_a
     tanh_spin = math.tanh(p.k_spin * Om)
     dy = [0.0] * N_STATE
-    Fx_l, Fy_l, sx_l, sy_l, lam_l, ta_l, Mz_l, Mr_l, cx_l, cy_l, u_l, lim_l = (
-        [], [], [], [], [], [], [], [], [], [], [], [])
-    lim = p.R_a * p.I_max
+    if full:
+        Fx_l, Fy_l, sx_l, sy_l, lam_l, ta_l, Mz_l, Mr_l, cx_l, cy_l, u_l, lim_l = (
+            [], [], [], [], [], [], [], [], [], [], [], [])
+    lim = R_a * p.I_max
     U_max = p.U_max
+    tanh, hypot = math.tanh, math.hypot
     sFx = sFy = moment = 0.0
     p_copper = p_gear = p_slip = p_roll = p_spin = 0.0
     for j in range(4):
         w = y[W0 + j]
         cur = y[I0 + j]
         fz = Fz[j]
-        vjx = vcx - Om * p.dy[j]
-        vjy = vcy + Om * p.dx[j]
+        vjx = vcx - Om * arm_y[j]
+        vjy = vcy + Om * arm_x[j]
         rw = r * w
         s_x = vjx - rw
-        den_x = max(abs(vjx), v_eps)
-        lam = (rw - vjx) / max(abs(rw), den_x)
+        den_x = abs(vjx)
+        if den_x < v_eps:
+            den_x = v_eps
+        arw = abs(rw)
+        lam = -s_x / (arw if arw > den_x else den_x)
         lam = 1.0 if lam > 1.0 else (-1.0 if lam < -1.0 else lam)  # as tyre.slip_ratio
         tan_a = -vjy / den_x
-        mu = max(p.mu_s[j] * (1.0 - p.eps_r * math.hypot(s_x, vjy)), p.mu_k[j])
-        Fx, Fy = dugoff(lam, tan_a, mu, fz, p.C_s, p.C_alpha)
-        Mz = p.mu_k[j] * fz * rho[j] * tanh_spin
-        Mr = p.f_r * r * fz * math.tanh(p.k_roll * w)
-        torque = G_t * cur
-        dy[W0 + j] = (torque - r * Fx - Mr) * inv_Iw
+        mu = mu_s[j] * (1.0 - eps_r * hypot(s_x, vjy))
+        if mu < mu_k[j]:
+            mu = mu_k[j]
+        Fx, Fy = dugoff(lam, tan_a, mu, fz, C_s, C_alpha)
+        Mz = mu_k[j] * fz * rho[j] * tanh_spin
+        Mr = f_r * r * fz * tanh(k_roll * w)
+        dy[W0 + j] = (G_t * cur - r * Fx - Mr) * inv_Iw
         dy[THETA0 + j] = w
         emf = K_emf * w
         uj = u_cmd[j]
@@ -113,29 +123,29 @@ def rhs(p: PlantConstants, y: list[float], u_cmd: list[float], Fz: list[float],
             uj, limited = U_max, False
         elif uj < -U_max:
             uj, limited = -U_max, False
-        u_l.append(uj)
-        lim_l.append(limited)
-        dy[I0 + j] = (uj - p.R_a * cur - emf) * inv_La
+        dy[I0 + j] = (uj - R_a * cur - emf) * inv_La
         sFx += Fx
         sFy += Fy
-        moment += p.dx[j] * Fy - p.dy[j] * Fx - Mz
+        moment += arm_x[j] * Fy - arm_y[j] * Fx - Mz
         power = uj * cur
-        dy[E_ABS0 + j] = abs(power)
+        dy[E_ABS0 + j] = power if power >= 0.0 else -power
         dy[E_IN0 + j] = power
-        p_copper += p.R_a * cur * cur
+        p_copper += R_a * cur * cur
         p_gear += (K_emf - G_t) * cur * w
         p_slip -= Fx * s_x + Fy * vjy
         p_roll += Mr * w
         p_spin += Mz * Om
+        if not full:
+            continue
         # secant slopes of the tyre characteristic: a safe stiffness estimate for the
         # linearly implicit integrator, equal to the tangent in the linear range
         if fz > 0.0:
-            lin_x = p.C_s / max(abs(rw), den_x)
-            cx = Fx / -s_x if abs(s_x) > 1e-9 else lin_x
-            lin_y = p.C_alpha / den_x
-            cy = Fy / -vjy if abs(vjy) > 1e-9 else lin_y
+            cx = Fx / -s_x if abs(s_x) > 1e-9 else C_s / (arw if arw > den_x else den_x)
+            cy = Fy / -vjy if abs(vjy) > 1e-9 else C_alpha / den_x
         else:
             cx = cy = 0.0
+        u_l.append(uj)
+        lim_l.append(limited)
         Fx_l.append(Fx)
         Fy_l.append(Fy)
         sx_l.append(s_x)
@@ -144,8 +154,8 @@ def rhs(p: PlantConstants, y: list[float], u_cmd: list[float], Fz: list[float],
         ta_l.append(tan_a)
         Mz_l.append(Mz)
         Mr_l.append(Mr)
-        cx_l.append(max(cx, 0.0))
-        cy_l.append(max(cy, 0.0))
+        cx_l.append(cx if cx > 0.0 else 0.0)
+        cy_l.append(cy if cy > 0.0 else 0.0)
     dy[VCX] = sFx / p.m + Om * vcy
     dy[VCY] = sFy / p.m - Om * vcx
     dy[OMEGA] = moment / p.I_z
@@ -161,6 +171,8 @@ def rhs(p: PlantConstants, y: list[float], u_cmd: list[float], Fz: list[float],
     dy[Q_SLIP] = p_slip
     dy[Q_ROLL] = p_roll
     dy[Q_SPIN] = p_spin
+    if not full:
+        return dy, None
     return dy, WheelContact(Fx_l, Fy_l, sx_l, sy_l, lam_l, ta_l, Mz_l, Mr_l, cx_l, cy_l,
                             u_l, lim_l, sFx, sFy)
 

@@ -98,11 +98,12 @@ def ros2_step(p: PlantConstants, y: list[float], h: float, f0: list[float],
     g = GAMMA * h
     w = y[W0:W0 + 4]
     k1 = w_solve(p, contact0, Fz, w, spin_slope, g, f0)
-    y1 = [yi + h * ki for yi, ki in zip(y, k1, strict=True)]
+    y1 = [yi + h * ki for yi, ki in zip(y, k1, strict=False)]
     f1 = f(y1)
-    k2 = w_solve(p, contact0, Fz, w, spin_slope, g,
-                 [fi - 2.0 * ki for fi, ki in zip(f1, k1, strict=True)])
-    return [yi + h * (1.5 * a + 0.5 * c) for yi, a, c in zip(y, k1, k2, strict=True)]
+    b2 = [fi - 2.0 * ki for fi, ki in zip(f1, k1, strict=False)]
+    k2 = w_solve(p, contact0, Fz, w, spin_slope, g, b2)
+    h1, h2 = 1.5 * h, 0.5 * h
+    return [yi + h1 * a + h2 * c for yi, a, c in zip(y, k1, k2, strict=False)]
 
 
 __all__ = ["GAMMA", "N_STATE", "ros2_step", "w_solve"]

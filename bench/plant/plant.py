@@ -112,7 +112,7 @@ class Plant:
             self.a_C = (contact.sum_Fx / p.m, contact.sum_Fy / p.m)
 
             def f(yy: list[float], u=u, Fz=Fz, rho=rho) -> list[float]:
-                return rhs(p, yy, u, Fz, rho)[0]
+                return rhs(p, yy, u, Fz, rho, False)[0]
 
             self.y = ros2_step(p, self.y, h, f0, contact, Fz,
                                spin_torque_slope(p, Fz, rho, self.y[OMEGA]), f)

@@ -1,0 +1,260 @@
+"""Runs over the CAN bus: emulated robot and controller node on one python-can channel.
+
+In one process (``run_on_bus``) both nodes share an event loop; on ``virtual``
+in lockstep this is deterministic and as fast as the machine allows. The same
+nodes run alone for two-process and hardware-in-the-loop use (``run_plant``,
+``run_controller``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import dbc
+from bench.bus import open_bus
+from bench.metrics import quality_indexes
+from bench.robot import EmulatedRobot, RobotNode, RobotOptions
+from bench.scenario import Scenario
+from bench.simulate import run_steps
+from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
+from controllers.candump import TraceWriter
+from controllers.canio import CanPort
+from controllers.estimator import Estimator, IdealEstimator
+from controllers.node import CONTROL_LOG_COLUMNS, ControllerNode, NodeConfig, Outcome
+from controllers.trajectory import DesiredTrajectory
+from controllers.wheel_law import WheelController
+
+MODES = ("lockstep", "realtime")
+
+
+@dataclass
+class BusRun:
+    """Everything a bus run produced."""
+
+    controller: str
+    outcome: Outcome
+    metrics: dict[str, Any]
+    timeseries: Recorder  # merged plant truth + controller columns (in-process runs)
+    control_log: Recorder  # what the controller saw
+    wall_time: float
+    trace_path: Path | None
+    bus_stats: dict[str, Any] = field(default_factory=dict)
+
+
+def make_controller(scenario: Scenario, letter: str, port: CanPort, mode: str,
+                    estimator: Estimator | None, record: Callable[[list[float]], None] | None,
+                    on_cycle: Callable[[int, int], None] | None = None,
+                    node_config: dict[str, Any] | None = None) -> ControllerNode:
+    """A controller node for the scenario's manoeuvre (``node_config``: NodeConfig fields)."""
+    law = WheelController(letter, scenario.robot.geometry, scenario.drives.model,
+                          scenario.control.config)
+    trajectory = DesiredTrajectory(scenario.motion.spec)
+    cfg = NodeConfig(Ts=scenario.control.Ts, mode=mode, gear_ratio=scenario.drives.n,
+                     **(node_config or {}))
+    return ControllerNode(port, law, trajectory, estimator or IdealEstimator(), cfg,
+                          n_cycles=run_steps(trajectory, scenario.control.Ts), record=record,
+                          on_cycle=on_cycle)
+
+
+def merge_truth(plant_log: Recorder, control_log: Recorder) -> Recorder:
+    """Join plant truth and controller rows on the SYNC index; trajectory time as t."""
+    truth = {int(row[0]): row[1:] for row in plant_log.rows}
+    idx = [CONTROL_LOG_COLUMNS.index(c) for c in CONTROL_COLUMNS]
+    out = Recorder(PLANT_COLUMNS + CONTROL_COLUMNS)
+    for row in control_log.rows:
+        plant = truth.get(int(row[0]))
+        if plant is None:
+            continue
+        plant = list(plant)
+        plant[0] = row[1]  # trajectory time
+        out.add(plant + [row[i] for i in idx])
+    return out
+
+
+def bus_metrics(control_log: Recorder) -> dict[str, Any]:
+    """Quality indexes from what the bus carried (controller's view, reference frames)."""
+    a = control_log.arrays()
+    cols = {"t": a["t"], "vx": a["vx_ref"], "vx_d": a["vx_d"], "Omega": a["Omega_ref"],
+            "Omega_d": a["Omega_d"], "X": a["X_ref"], "Y": a["Y_ref"], "X_d": a["X_d"],
+            "Y_d": a["Y_d"]}
+    for j in range(1, 5):
+        cols[f"omega{j}"] = a[f"omega_m{j}"]
+        cols[f"omega_d{j}"] = a[f"omega_d{j}"]
+        cols[f"P{j}"] = np.abs(a[f"u_m{j}"] * a[f"i_m{j}"])
+    return quality_indexes(cols)
+
+
+def timing_summary(outcome: Outcome, Ts: float) -> dict[str, Any]:
+    """SYNC jitter (actual - deadline), period error and missed cycles (NaN when empty)."""
+    tm = outcome.timing
+
+    def stats(xs: list[float]) -> dict[str, float]:
+        if not xs:
+            return {"median": math.nan, "p99": math.nan, "max": math.nan}
+        arr = np.abs(np.asarray(xs))
+        return {"median": float(np.median(arr)), "p99": float(np.percentile(arr, 99)),
+                "max": float(arr.max())}
+
+    period_dev = [p - Ts for p in tm.sync_period]
+    return {"sync_jitter_s": stats(tm.sync_jitter), "sync_period_s": stats(period_dev),
+            "missed_cycles": tm.missed_cycles, "late_frames": tm.late_frames,
+            "missing_frames": tm.missing_frames, "held_values": tm.held_values}
+
+
+async def _run_pair(scenario: Scenario, letter: str, interface: str, channel: str | None,
+                    mode: str, trace: TraceWriter | None, estimator: Estimator | None,
+                    options: RobotOptions, progress: Callable[[int, int], None] | None,
+                    plant_log: Recorder, control_log: Recorder, codec: dbc.Codec,
+                    node_config: dict[str, Any] | None, box: dict[str, Any]
+                    ) -> tuple[Outcome, dict[str, Any]]:
+    ctrl_bus = open_bus(interface, channel)
+    robot_bus = open_bus(interface, channel)
+    simulated = mode == "lockstep"
+    echo = interface == "udp_multicast"
+    try:
+        clock = None
+        if not simulated:
+            t0 = time.monotonic()
+            clock = lambda: time.monotonic() - t0  # noqa: E731
+        robot = EmulatedRobot(scenario, options, clock=clock, record=plant_log.add,
+                              codec=codec)
+        ctrl_port = CanPort(ctrl_bus, codec, trace=trace, simulated=simulated,
+                            poll_interval=0.0 if simulated else 0.0002,
+                            drop_echo=echo)
+        robot_port = CanPort(robot_bus, codec, simulated=simulated,
+                             poll_interval=0.0 if simulated else 0.0002, drop_echo=echo)
+        node = make_controller(scenario, letter, ctrl_port, mode, estimator, control_log.add,
+                               progress, node_config)
+        box["node"], box["port"] = node, ctrl_port
+        robot_node = RobotNode(robot, robot_port)
+        robot_task = asyncio.create_task(robot_node.run())
+        await asyncio.sleep(0)
+        for _ in range(20):  # boot-up frames before NMT start
+            await asyncio.sleep(0)
+        try:
+            outcome = await node.run()
+        finally:
+            robot_node.stop()
+            await asyncio.wait_for(robot_task, 5.0)
+        return outcome, port_summary(ctrl_port, node.sync_index * scenario.control.Ts)
+    finally:
+        for port_bus in (ctrl_bus, robot_bus):
+            port_bus.shutdown()
+
+
+def run_on_bus(scenario: Scenario, letter: str, *, interface: str = "virtual",
+               channel: str | None = None, mode: str = "lockstep",
+               trace_path: str | Path | None = None, trace_channel: str = "can0",
+               estimator: Estimator | None = None, options: RobotOptions | None = None,
+               progress: Callable[[int, int], None] | None = None,
+               codec: dbc.Codec | None = None,
+               node_config: dict[str, Any] | None = None) -> BusRun:
+    """Run controller ``letter`` against the emulated robot over one bus, in this process.
+
+    Ctrl-C ends the run after the controller's safe stop; the result then carries
+    exit code 130 and everything recorded up to that moment.
+    """
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r} (choose lockstep or realtime)")
+    wall0 = time.perf_counter()
+    plant_log = Recorder(["sync", *PLANT_COLUMNS])
+    control_log = Recorder(CONTROL_LOG_COLUMNS)
+    trace = TraceWriter(trace_path, trace_channel) if trace_path is not None else None
+    box: dict[str, Any] = {}
+    try:
+        outcome, stats = asyncio.run(_run_pair(
+            scenario, letter, interface, channel, mode, trace, estimator,
+            options or RobotOptions(), progress, plant_log, control_log,
+            codec or dbc.default_codec(), node_config, box))
+    except KeyboardInterrupt:
+        node = box.get("node")
+        outcome = node.outcome if node is not None else Outcome(130, "interrupted")
+        outcome.exit_code, outcome.reason = 130, "interrupted (Ctrl-C); drives stopped safely"
+        stats = (port_summary(box["port"], node.sync_index * scenario.control.Ts)
+                 if node is not None else {})
+    finally:
+        if trace is not None:
+            trace.close()
+    merged = merge_truth(plant_log, control_log)
+    metrics = quality_indexes(merged.arrays()) if len(merged) > 1 else {}
+    if metrics:
+        metrics["bus"] = bus_metrics(control_log)
+        metrics["timing"] = timing_summary(outcome, scenario.control.Ts)
+    return BusRun(controller=letter, outcome=outcome, metrics=metrics, timeseries=merged,
+                  control_log=control_log, wall_time=time.perf_counter() - wall0,
+                  trace_path=Path(trace_path) if trace_path else None,
+                  bus_stats=stats)
+
+
+def port_summary(port: CanPort, duration: float) -> dict[str, Any]:
+    """Frames and the bus load a node saw (worst-case stuffed bits over the run time)."""
+    st = port.stats
+    return {"frames_sent": st.sent, "frames_received": st.received,
+            "unknown_frames": st.unknown, "undecodable_frames": st.undecodable,
+            "bits": st.bits, "duration_s": duration,
+            "bus_load": st.bits / duration / 1e6 if duration > 0 else math.nan,
+            "frames": dict(sorted(st.by_name.items()))}
+
+
+def install_stop_signals(task: asyncio.Task) -> None:
+    """SIGTERM cancels ``task`` like Ctrl-C does (clean, safe stop)."""
+    loop = asyncio.get_running_loop()
+    with contextlib.suppress(NotImplementedError, RuntimeError):
+        loop.add_signal_handler(signal.SIGTERM, task.cancel)
+
+
+async def serve_plant(scenario: Scenario, interface: str, channel: str | None, mode: str,
+                      options: RobotOptions | None = None, codec: dbc.Codec | None = None,
+                      plant_log: Recorder | None = None) -> None:
+    """The emulated robot alone on a bus until cancelled (Ctrl-C, SIGTERM)."""
+    codec = codec or dbc.default_codec()
+    bus = open_bus(interface, channel)
+    try:
+        clock = None
+        if mode == "realtime":
+            t0 = time.monotonic()
+            clock = lambda: time.monotonic() - t0  # noqa: E731
+        robot = EmulatedRobot(scenario, options, clock=clock, codec=codec,
+                              record=plant_log.add if plant_log is not None else None)
+        port = CanPort(bus, codec, simulated=mode == "lockstep", poll_interval=0.0002,
+                       drop_echo=interface == "udp_multicast")
+        node = RobotNode(robot, port)
+        install_stop_signals(asyncio.current_task())  # type: ignore[arg-type]
+        try:
+            await node.run()
+        finally:
+            port.detach()
+    finally:
+        bus.shutdown()
+
+
+async def serve_controller(scenario: Scenario, letter: str, interface: str,
+                           channel: str | None, mode: str, trace: TraceWriter | None,
+                           control_log: Recorder, estimator: Estimator | None = None,
+                           codec: dbc.Codec | None = None,
+                           progress: Callable[[int, int], None] | None = None) -> Outcome:
+    """The controller alone on a bus (the robot, or an emulated plant elsewhere)."""
+    codec = codec or dbc.default_codec()
+    bus = open_bus(interface, channel)
+    try:
+        port = CanPort(bus, codec, trace=trace, simulated=mode == "lockstep",
+                       poll_interval=0.0002, drop_echo=interface == "udp_multicast")
+        node = make_controller(scenario, letter, port, mode, estimator, control_log.add,
+                               progress)
+        install_stop_signals(asyncio.current_task())  # type: ignore[arg-type]
+        try:
+            return await node.run()
+        finally:
+            port.detach()
+    finally:
+        bus.shutdown()

@@ -1,0 +1,175 @@
+"""The emulated robot: plant physics + drive firmware + sensor nodes, speaking CAN.
+
+:class:`EmulatedRobot` is the frame-level core (no I/O): SYNC advances the plant
+(by one control period in lockstep, to the robot's own clock in real time),
+then every device samples and answers. :class:`RobotNode` is the async adapter
+that puts it on a python-can bus.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import dbc
+from bench.plant.plant import Plant
+from bench.scenario import Scenario
+from bench.timeseries import plant_row
+from controllers.canio import CanPort
+from firmware_model.drive import DriveConfig, DriveDevice, Frame
+from firmware_model.gnss import Gnss, GnssConfig
+from firmware_model.imu import Imu, ImuConfig
+from firmware_model.sensor_nodes import GnssNode, ImuNode, RefPoseNode
+
+
+@dataclass(frozen=True)
+class RobotOptions:
+    """How the emulated robot is built (beyond the scenario's physics)."""
+
+    ideal_sensors: bool = True
+    reference_pose: bool = True  # publish REF_POSE / REF_VELOCITY (bench ground truth)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    drive_heartbeat_period: float = 0.1
+    controller_heartbeat_timeout: float = 0.5
+    rpdo_timeout_syncs: int = 10
+    overcurrent_trip: float | None = None  # A; default 1.5 I_max
+    silent_drives: tuple[int, ...] = ()  # fault injection: these drives never boot
+
+
+class EmulatedRobot:
+    """Frame-in, frames-out robot. Time comes from SYNC (lockstep) or ``clock``."""
+
+    def __init__(self, scenario: Scenario, options: RobotOptions | None = None, *,
+                 clock: Callable[[], float] | None = None,
+                 record: Callable[[list[float]], None] | None = None,
+                 codec: dbc.Codec | None = None) -> None:
+        opt = options or RobotOptions()
+        codec = codec if codec is not None else dbc.default_codec()
+        self.scenario = scenario
+        self.options = opt
+        self.plant = Plant(scenario)
+        self.Ts = scenario.control.Ts
+        self.clock = clock  # None: lockstep (SYNC k is at k Ts)
+        self.record = record
+        d = scenario.drives
+        trip = opt.overcurrent_trip if opt.overcurrent_trip is not None else 1.5 * d.I_max
+        self.drives = [DriveDevice(DriveConfig(
+            node_id=n, gear_ratio=d.n, encoder_increments=d.encoder_increments, U_max=d.U_max,
+            heartbeat_period=opt.drive_heartbeat_period,
+            controller_heartbeat_timeout=opt.controller_heartbeat_timeout,
+            rpdo_timeout_syncs=opt.rpdo_timeout_syncs, overcurrent_trip=trip), codec)
+            for n in dbc.DRIVE_NODES]
+        rng = np.random.default_rng(scenario.seed)
+        imu_rng, gnss_rng = (np.random.default_rng(s) for s in rng.integers(0, 2**32, 2))
+        ideal = opt.ideal_sensors
+        self.imu = ImuNode(Imu(opt.imu, None if ideal else imu_rng, scenario.robot.com_x,
+                               scenario.robot.com_y, ideal=ideal))
+        self.gnss = GnssNode(Gnss(opt.gnss, None if ideal else gnss_rng, ideal=ideal))
+        self.ref = RefPoseNode() if opt.reference_pose else None
+        self.sensors = [s for s in (self.imu, self.gnss, self.ref) if s is not None]
+        self.syncs = 0
+        self._drive_by_rx = {}
+        for dev in self.drives:
+            self._drive_by_rx[dbc.drive_frame_name("RPDO1", dev.node_id)] = dev
+        self._id = codec.frame_id
+
+    def now(self) -> float:
+        """The robot's time: the plant's (lockstep) or its own clock (real time)."""
+        return self.plant.t if self.clock is None else self.clock()
+
+    def boot(self) -> list[Frame]:
+        """Power-on: every node sends its boot-up heartbeat."""
+        t = self.now()
+        out: list[Frame] = []
+        for dev in self.drives:
+            if dev.node_id not in self.options.silent_drives:
+                out += dev.boot(t)
+        for s in self.sensors:
+            out += s.boot(t)
+        return out
+
+    def on_frame(self, name: str, signals: dict[str, float]) -> list[Frame]:
+        """React to one frame from the bus; returns the frames to send."""
+        if name == dbc.SYNC:
+            return self._on_sync()
+        t = self.now()
+        if name == dbc.NMT:
+            out: list[Frame] = []
+            cmd, node = int(signals["NMT_Command"]), int(signals["NMT_Node"])
+            for dev in self.drives:
+                out += dev.on_frame(name, signals, t)
+            for s in self.sensors:
+                out += s.on_nmt(cmd, node, t)
+            return out
+        dev = self._drive_by_rx.get(name)
+        if dev is not None:
+            return dev.on_frame(name, signals, t)
+        if name == dbc.heartbeat_frame_name(dbc.CONTROLLER_NODE):
+            out = []
+            for dev in self.drives:
+                out += dev.on_frame(name, signals, t)
+            return out
+        return []
+
+    def _on_sync(self) -> list[Frame]:
+        t_target = self.syncs * self.Ts if self.clock is None else self.clock()
+        self.syncs += 1
+        dt = t_target - self.plant.t
+        if dt > 0:
+            self.plant.step([dev.voltage_demand for dev in self.drives], dt)
+        t = self.plant.t if self.clock is None else t_target
+        s = self.plant.snapshot()
+        out: list[Frame] = []
+        for j, dev in enumerate(self.drives):
+            out += dev.on_sync(t, s.theta[j], s.current[j], s.u[j])
+            out += dev.tick(t)
+        out += self.imu.on_sync(s.ax, s.ay, s.Omega, s.Omega_dot)
+        out += self.gnss.on_sync(t, s.X, s.Y, s.psi, s.vx, s.vy, s.Omega)
+        if self.ref is not None:
+            out += self.ref.on_sync(s.X, s.Y, s.psi, s.vx, s.vy, s.Omega)
+        for sensor in self.sensors:
+            out += sensor.tick(t)
+        if self.record is not None:
+            self.record([self.syncs - 1, *plant_row(s)])
+        out.sort(key=lambda f: self._id(f[0]))  # simultaneous frames leave in ID order
+        return out
+
+
+class RobotNode:
+    """Async adapter: the emulated robot on a bus until stopped."""
+
+    def __init__(self, robot: EmulatedRobot, port: CanPort) -> None:
+        self.robot = robot
+        self.port = port
+        self.running = True
+
+    def _send(self, frames: list[Frame]) -> None:
+        for name, values in frames:
+            self.port.send(name, values)
+
+    async def run(self, *, until: Callable[[], bool] | None = None,
+                  idle_timeout: float | None = None) -> None:
+        """Boot, then answer frames until ``until()`` is true, ``stop()`` or idle timeout."""
+        self.port.start_cycle(self.robot.now())
+        self._send(self.robot.boot())
+        last = time.monotonic()
+        while self.running and not (until is not None and until()):
+            f = await self.port.recv(0.05 if idle_timeout is None else min(idle_timeout, 0.05))
+            if f is None:
+                if idle_timeout is not None and time.monotonic() - last > idle_timeout:
+                    return
+                continue
+            last = time.monotonic()
+            if f.name == dbc.SYNC:
+                self.port.start_cycle(self.robot.syncs * self.robot.Ts)
+            self._send(self.robot.on_frame(f.name, f.signals))
+            if self.port.simulated:
+                await asyncio.sleep(0)
+
+    def stop(self) -> None:
+        self.running = False

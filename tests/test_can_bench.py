@@ -1,0 +1,214 @@
+"""The CAN bench end to end: lockstep runs on the virtual bus, traces, faults, equivalence."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import shutil
+import subprocess
+import sys
+
+import can
+import pytest
+
+import dbc
+from bench.bus import BusError, open_bus, socketcan_available
+from bench.can_run import run_on_bus
+from bench.metrics import INDEX_KEYS
+from bench.robot import RobotOptions
+from bench.scenario import load_scenario
+from bench.simulate import run_direct
+
+SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
+         "motion.settle_time=0.2"]
+
+# Quantisation steps of what the controller sees on the bus (DBC LSBs / encoder)
+ENCODER_SPEED_STEP = 2 * math.pi / (4096 * 81.4) / 0.005  # one increment per period, rad/s
+QUANT = {"e_omega_max": ENCODER_SPEED_STEP, "e_v_max": 0.0005, "e_Omega_max": 0.0002,
+         "e_p_max": 0.0005}
+
+
+def allowance(key: str, ref: float, T: float) -> float:
+    """3 % plus two quantisation steps (times T for the integral indexes)."""
+    base = {"eps_omega": "e_omega_max", "eps_v": "e_v_max", "eps_Omega": "e_Omega_max",
+            "eps_p": "e_p_max"}.get(key, key)
+    q = 2 * QUANT.get(base, 0.0) * (T if key != base else 1.0)
+    return 0.03 * abs(ref) + q
+
+
+@pytest.fixture(scope="module")
+def short_scenario():
+    return load_scenario(overrides=SHORT)
+
+
+@pytest.mark.parametrize("letter", ["A", "B", "C", "D"])
+def test_lockstep_bus_run_equals_direct_loop_within_quantisation(letter, scenario) -> None:
+    direct = run_direct(scenario, letter)
+    bus = run_on_bus(scenario, letter)
+    assert bus.outcome.exit_code == 0, bus.outcome.reason
+    T = direct.metrics["T"]
+    for key in INDEX_KEYS:
+        a, b = bus.metrics[key], direct.metrics[key]
+        assert abs(a - b) <= allowance(key, b, T), f"{key}: bus {a:.6g} direct {b:.6g}"
+
+
+def test_trace_is_complete_readable_and_decodes(short_scenario, tmp_path) -> None:
+    path = tmp_path / "trace.log"
+    res = run_on_bus(short_scenario, "B", trace_path=path)
+    assert res.outcome.exit_code == 0
+    msgs = list(can.LogReader(str(path)))
+    assert len(msgs) == res.bus_stats["frames_sent"] + res.bus_stats["frames_received"]
+    codec = dbc.default_codec()
+    names = set()
+    for m in msgs:
+        decoded = codec.decode(m.arbitration_id, bytes(m.data))
+        assert decoded is not None, hex(m.arbitration_id)
+        names.add(decoded[0])
+    for required in ("NMT", "SYNC", "TPDO1_1", "TPDO2_4", "RPDO1_3", "IMU_ACCEL", "IMU_GYRO",
+                     "GNSS_VELOCITY", "GNSS_POSITION", "REF_POSE", "REF_VELOCITY",
+                     "HEARTBEAT_1", "HEARTBEAT_127", "CTRL_DESIRED", "CTRL_ESTIMATE"):
+        assert required in names
+    stamps = [m.timestamp for m in msgs]
+    assert stamps == sorted(stamps)  # simulated time, monotonic
+    assert stamps[-1] == pytest.approx(res.outcome.cycles * 0.005, abs=0.2)
+    # the safe stop is on the trace: zero voltage, disable, NMT pre-operational
+    tail = [codec.decode(m.arbitration_id, bytes(m.data)) for m in msgs[-30:]]
+    assert ("NMT", {"NMT_Command": 0x80, "NMT_Node": 0}) in tail
+    assert any(n == "RPDO1_1" and s["Controlword"] == 0 for n, s in tail)
+
+
+def test_two_lockstep_runs_give_byte_identical_traces(short_scenario, tmp_path) -> None:
+    a, b = tmp_path / "a.log", tmp_path / "b.log"
+    run_on_bus(short_scenario, "D", trace_path=a)
+    run_on_bus(short_scenario, "D", trace_path=b)
+    assert a.read_bytes() == b.read_bytes()
+    assert len(a.read_bytes()) > 100_000
+
+
+def test_drive_emcy_stops_the_run_safely(short_scenario, tmp_path) -> None:
+    res = run_on_bus(short_scenario, "A", trace_path=tmp_path / "t.log",
+                     options=RobotOptions(overcurrent_trip=2.0))
+    assert res.outcome.exit_code == 1
+    assert "EMCY 0x2310" in res.outcome.reason and "overcurrent" in res.outcome.reason
+    msgs = list(can.LogReader(str(tmp_path / "t.log")))
+    codec = dbc.default_codec()
+    decoded = [codec.decode(m.arbitration_id, bytes(m.data)) for m in msgs]
+    assert any(n.startswith("EMCY_") and s["ErrorCode"] == 0x2310 for n, s in decoded)
+    assert decoded[-1][0] == "NMT" or any(n == "NMT" and s["NMT_Command"] == 0x80
+                                          for n, s in decoded[-20:])
+
+
+def test_controller_heartbeat_loss_faults_the_drives(short_scenario) -> None:
+    res = run_on_bus(short_scenario, "A", node_config={"heartbeat_period": 100.0})
+    assert res.outcome.exit_code == 1
+    assert "0x8130" in res.outcome.reason
+
+
+def test_missing_drive_heartbeat_stops_the_run(short_scenario) -> None:
+    res = run_on_bus(short_scenario, "C", options=RobotOptions(drive_heartbeat_period=0.0))
+    assert res.outcome.exit_code == 1
+    assert "heartbeat lost" in res.outcome.reason
+
+
+def test_command_loss_is_detected_by_the_drive() -> None:
+    """RPDO timeout: a controller that stops sending commands faults the drives (0x8250)."""
+    from firmware_model.drive import DriveConfig, DriveDevice
+
+    dev = DriveDevice(DriveConfig(node_id=1, rpdo_timeout_syncs=3))
+    dev.boot(0.0)
+    dev.on_frame("NMT", {"NMT_Command": 1, "NMT_Node": 0}, 0.0)
+    for cw in (0x06, 0x07, 0x0F):
+        dev.on_frame("RPDO1_1", {"Controlword": cw, "VoltageCommand": 3.0}, 0.0)
+    out = []
+    for k in range(1, 5):
+        out += dev.on_sync(k * 0.005, 0.0, 0.0, 0.0)
+    assert any(n == "EMCY_1" and s["ErrorCode"] == 0x8250 for n, s in out)
+    assert dev.voltage_demand == 0.0
+
+
+def test_enable_timeout_names_the_drive(short_scenario) -> None:
+    res = run_on_bus(short_scenario, "A", options=RobotOptions(silent_drives=(3,)))
+    assert res.outcome.exit_code == 1
+    assert "drive 3" in res.outcome.reason and "Operation enabled" in res.outcome.reason
+    assert "drive 1" not in res.outcome.reason
+
+
+def test_cancel_mid_run_stops_safely_and_keeps_the_trace(short_scenario, tmp_path) -> None:
+    """Ctrl-C (a cancelled task): zero voltage, disable, pre-operational; trace complete."""
+    from bench.can_run import make_controller
+    from bench.robot import EmulatedRobot, RobotNode
+    from controllers.candump import TraceWriter
+    from controllers.canio import CanPort
+
+    path = tmp_path / "t.log"
+
+    async def scenario_run() -> list[float]:
+        codec = dbc.default_codec()
+        b1, b2 = open_bus("virtual", "cancel-test"), open_bus("virtual", "cancel-test")
+        trace = TraceWriter(path)
+        robot = EmulatedRobot(short_scenario)
+        rnode = RobotNode(robot, CanPort(b2, codec))
+        cnode = make_controller(short_scenario, "A", CanPort(b1, codec, trace=trace),
+                                "lockstep", None, None)
+        rtask = asyncio.create_task(rnode.run())
+        ctask = asyncio.create_task(cnode.run())
+        while cnode.outcome.cycles < 100:
+            await asyncio.sleep(0)
+        ctask.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await ctask
+        for _ in range(50):
+            await asyncio.sleep(0)
+        volts = [d.voltage_demand for d in robot.drives]
+        states = [d.cia402_state.value for d in robot.drives]
+        rnode.stop()
+        await rtask
+        trace.close()
+        b1.shutdown()
+        b2.shutdown()
+        assert cnode.outcome.exit_code == 130
+        assert all(s == "Switch_On_Disabled" for s in states), states
+        return volts
+
+    volts = asyncio.run(scenario_run())
+    assert volts == [0.0] * 4
+    lines = path.read_text().splitlines()
+    assert all(line.startswith("(") and "#" in line for line in lines)
+    assert lines[-1].endswith("000#8000") or any(li.endswith("000#8000") for li in lines[-20:])
+
+
+def test_bad_interface_is_a_clear_error() -> None:
+    with pytest.raises(BusError, match="unknown bus interface"):
+        open_bus("carrier-pigeon")
+
+
+def test_socketcan_on_a_real_device() -> None:
+    ok, why = socketcan_available("can0")
+    if not ok:
+        pytest.skip(f"socketcan: {why}")
+    res = run_on_bus(load_scenario(overrides=SHORT), "A", interface="socketcan", channel="can0")
+    assert res.outcome.exit_code == 0
+
+
+@pytest.mark.skipif(shutil.which("log2asc") is None,
+                    reason="can-utils not installed (apt-get install can-utils)")
+def test_can_utils_read_the_trace(short_scenario, tmp_path) -> None:
+    path = tmp_path / "trace.log"
+    run_on_bus(short_scenario, "A", trace_path=path)
+    out = subprocess.run(["log2asc", "-I", str(path), "-O", str(tmp_path / "t.asc"), "can0"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    asc = (tmp_path / "t.asc").read_text()
+    assert asc.count("\n") > len(path.read_text().splitlines()) * 0.9
+    assert " 181 " in asc.replace("181x", "181 ").replace("  ", " ") or "181" in asc
+
+
+def test_cantools_decode_reads_the_trace(short_scenario, tmp_path) -> None:
+    path = tmp_path / "trace.log"
+    run_on_bus(short_scenario, "A", trace_path=path)
+    head = "\n".join(path.read_text().splitlines()[:400]) + "\n"
+    out = subprocess.run([sys.executable, "-m", "cantools", "decode", str(dbc.DBC_PATH)],
+                         input=head, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "TPDO1_1(" in out.stdout and "Statusword:" in out.stdout
+    assert "Unknown frame" not in out.stdout
