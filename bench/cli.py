@@ -72,7 +72,11 @@ def _codec(args: argparse.Namespace):
     import dbc
 
     path = getattr(args, "dbc", None)
-    return dbc.Codec(dbc.load_database(path)) if path else dbc.default_codec()
+    if not path:
+        return dbc.default_codec()
+    db = dbc.load_database(path)
+    dbc.check_database(db, path)
+    return dbc.Codec(db)
 
 
 def _bus_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path):

@@ -38,6 +38,7 @@ __all__ = [
     "SYNC",
     "Codec",
     "DbcError",
+    "check_database",
     "default_codec",
     "default_database",
     "drive_frame_name",
@@ -46,6 +47,7 @@ __all__ = [
     "heartbeat_frame_name",
     "load_database",
     "node_frame_name",
+    "required_messages",
 ]
 
 DBC_PATH: Final[Path] = Path(str(resources.files(__name__).joinpath("granite.dbc")))
@@ -166,6 +168,25 @@ def _raw_limits(signal: cantools.database.Signal) -> tuple[float, float]:
     a = raw_lo * signal.scale + signal.offset
     b = raw_hi * signal.scale + signal.offset
     return (a, b) if a <= b else (b, a)
+
+
+def required_messages() -> tuple[str, ...]:
+    """Every message the bench's nodes send or read."""
+    names = [NMT, SYNC, IMU_ACCEL, IMU_GYRO, GNSS_VELOCITY, GNSS_POSITION, REF_POSE,
+             REF_VELOCITY, CTRL_DESIRED, CTRL_ESTIMATE]
+    for n in DRIVE_NODES:
+        names += [drive_frame_name(k, n) for k in ("TPDO1", "TPDO2", "RPDO1")]
+    names += [emcy_frame_name(n) for n in EMCY_NODES]
+    names += [heartbeat_frame_name(n) for n in ALL_NODES]
+    return tuple(names)
+
+
+def check_database(db: Database, path: str | Path = "the DBC") -> None:
+    """Raise DbcError naming the first message the bench needs that ``db`` lacks."""
+    have = {m.name for m in db.messages}
+    for name in required_messages():
+        if name not in have:
+            raise DbcError(f"{path}: message {name} is missing (the bench needs it)")
 
 
 class Codec:

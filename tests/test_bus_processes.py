@@ -1,0 +1,96 @@
+"""Plant and controller as separate processes on udp_multicast; real-time mode; CLI errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from bench.cli import main
+from bench.metrics import INDEX_KEYS
+
+SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
+         "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+CLI = [sys.executable, "-m", "bench.cli"]
+
+
+def _group() -> str:
+    """A multicast group of this test run's own (parallel runs do not cross-talk)."""
+    return f"239.74.{163 + os.getpid() % 50}.{1 + (os.getpid() // 50) % 250}"
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_plant_and_controller_in_two_processes(mode, tmp_path) -> None:
+    group = _group()
+    plant = subprocess.Popen(CLI + ["plant", "--bus", "udp_multicast", "--channel", group,
+                                    "--mode", mode, *SHORT],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(1.5)  # let it boot (its boot-up frames are sent before we listen)
+        ctrl = subprocess.run(CLI + ["controller", "--controller", "B", "--bus",
+                                     "udp_multicast", "--channel", group, "--mode", mode,
+                                     "--out", str(tmp_path), *SHORT],
+                              capture_output=True, text=True, timeout=240)
+        assert ctrl.returncode == 0, ctrl.stderr
+        assert "finished" in ctrl.stderr
+    finally:
+        plant.send_signal(signal.SIGTERM)
+        _, err = plant.communicate(timeout=30)
+    assert plant.returncode == 0, err
+    assert "stopped" in err
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(INDEX_KEYS) <= set(m)
+    assert m["outcome"]["exit_code"] == 0
+    # slip compensation still holds the path when the plant is another process
+    assert m["e_p_max"] < 0.15
+    msgs = list(can.LogReader(str(tmp_path / "trace.log")))
+    assert len(msgs) > 1000
+
+
+def test_realtime_run_records_jitter_and_missed_cycles(tmp_path) -> None:
+    assert main(["run", "--controller", "A", "--mode", "realtime", "--quiet",
+                 "--out", str(tmp_path), *SHORT]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    timing = m["timing"]
+    assert timing["sync_jitter_s"]["median"] < 0.002  # SYNC close to its deadlines
+    assert timing["missed_cycles"] >= 0
+    assert {"late_frames", "missing_frames", "held_values"} <= set(timing)
+    assert m["outcome"]["cycles"] > 500
+    assert 0.0 < m["bus_stats"]["bus_load"] < 0.6
+
+
+def test_plant_stops_cleanly_on_sigint() -> None:
+    plant = subprocess.Popen(CLI + ["plant", "--bus", "udp_multicast", "--channel", _group()],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)
+    plant.send_signal(signal.SIGINT)
+    _, err = plant.communicate(timeout=30)
+    assert plant.returncode == 0
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["run", "--controller", "A", "--bus", "nosuch"], "unknown bus interface"),
+    (["run", "--controller", "Q"], "unknown controller"),
+    (["run", "--controller", "A", "--dbc", "/nonexistent.dbc"], "DBC file not found"),
+    (["run", "--controller", "A", "--set", "ground.mu_z=1"], "unknown key ground.mu_z"),
+    (["controller", "--controller", "A", "--bus", "socketcan", "--channel", "nocan0"],
+     "cannot open socketcan"),
+])
+def test_bad_bus_input_is_one_line_exit_2(argv, text, tmp_path, capsys) -> None:
+    assert main([*argv, *(["--out", str(tmp_path)] if argv[0] == "run" else [])]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("skidbench: error:") and text in err and "\n" not in err
+
+
+def test_broken_dbc_is_one_line_exit_2(tmp_path, capsys) -> None:
+    bad = tmp_path / "broken.dbc"
+    bad.write_text('VERSION ""\nBO_ 385 X: 8 Y\n SG_ broken')
+    assert main(["run", "--controller", "A", "--dbc", str(bad), "--out", str(tmp_path)]) == 2
+    assert "broken.dbc" in capsys.readouterr().err
