@@ -8,7 +8,6 @@ that puts it on a python-can bus.
 
 from __future__ import annotations
 
-import asyncio
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -76,7 +75,9 @@ class EmulatedRobot:
         self._drive_by_rx = {}
         for dev in self.drives:
             self._drive_by_rx[dbc.drive_frame_name("RPDO1", dev.node_id)] = dev
-        self._id = codec.frame_id
+        ids = {name: codec.frame_id(name) for name in codec.db.messages and
+               [m.name for m in codec.db.messages]}
+        self._sort_key = lambda frame: ids[frame[0]]
 
     def now(self) -> float:
         """The robot's time: the plant's (lockstep) or its own clock (real time)."""
@@ -136,7 +137,7 @@ class EmulatedRobot:
             out += sensor.tick(t)
         if self.record is not None:
             self.record([self.syncs - 1, *plant_row(s)])
-        out.sort(key=lambda f: self._id(f[0]))  # simultaneous frames leave in ID order
+        out.sort(key=self._sort_key)  # simultaneous frames leave in ID order
         return out
 
 
@@ -155,21 +156,23 @@ class RobotNode:
     async def run(self, *, until: Callable[[], bool] | None = None,
                   idle_timeout: float | None = None) -> None:
         """Boot, then answer frames until ``until()`` is true, ``stop()`` or idle timeout."""
-        self.port.start_cycle(self.robot.now())
-        self._send(self.robot.boot())
+        port, robot = self.port, self.robot
+        port.start_cycle(robot.now())
+        self._send(robot.boot())
         last = time.monotonic()
+        wait = 0.05 if idle_timeout is None else min(idle_timeout, 0.05)
         while self.running and not (until is not None and until()):
-            f = await self.port.recv(0.05 if idle_timeout is None else min(idle_timeout, 0.05))
+            f = port.recv_nowait()  # answer everything queued before yielding
             if f is None:
-                if idle_timeout is not None and time.monotonic() - last > idle_timeout:
-                    return
-                continue
-            last = time.monotonic()
+                f = await port.recv(wait)
+                if f is None:
+                    if idle_timeout is not None and time.monotonic() - last > idle_timeout:
+                        return
+                    continue
+                last = time.monotonic()
             if f.name == dbc.SYNC:
-                self.port.start_cycle(self.robot.syncs * self.robot.Ts)
-            self._send(self.robot.on_frame(f.name, f.signals))
-            if self.port.simulated:
-                await asyncio.sleep(0)
+                port.start_cycle(robot.syncs * robot.Ts)
+            self._send(robot.on_frame(f.name, f.signals))
 
     def stop(self) -> None:
         self.running = False

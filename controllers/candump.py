@@ -28,6 +28,7 @@ class TraceWriter:
         self._fh: TextIO | None = open(self.path, "w", buffering=1 << 16)  # noqa: SIM115
         self.frames = 0
         self._last_ts = 0.0
+        self._prefix: dict[int, str] = {}
 
     def write(self, timestamp: float, arbitration_id: int, data: bytes) -> None:
         """Record one frame; timestamps never go backwards (candump order)."""
@@ -35,7 +36,10 @@ class TraceWriter:
             return
         ts = timestamp if timestamp >= self._last_ts else self._last_ts
         self._last_ts = ts
-        self._fh.write(format_line(ts, self.channel, arbitration_id, data))
+        prefix = self._prefix.get(arbitration_id)
+        if prefix is None:  # ") can0 181#", cached per ID: the hot path of every frame
+            prefix = self._prefix[arbitration_id] = f") {self.channel} {arbitration_id:03X}#"
+        self._fh.write(f"({ts:.6f}{prefix}{data.hex().upper()}\n")
         self.frames += 1
 
     def flush(self) -> None:

@@ -15,6 +15,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import can
 
@@ -41,8 +42,7 @@ class PortStats:
     by_name: dict[str, int] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class Frame:
+class Frame(NamedTuple):
     """A decoded frame: DBC message name, physical signal values, arrival timestamp."""
 
     name: str
@@ -70,6 +70,7 @@ class CanPort:
         self.stats = PortStats()
         self.drop_echo = drop_echo  # the interface hands our own frames back (udp_multicast)
         self._own_ids: set[int] = set()
+        self._ids: dict[str, int] = {}
         self._cycle_t = 0.0
         self._wire = 0.0
         self._queue: deque[can.Message] = deque()
@@ -95,15 +96,19 @@ class CanPort:
 
     def _account(self, name: str, dlc: int) -> None:
         bits = 55 + 10 * dlc
-        self.stats.bits += bits
-        self._wire += bits / BITRATE
-        self.stats.by_name[name] = self.stats.by_name.get(name, 0) + 1
+        st = self.stats
+        st.bits += bits
+        self._wire += bits * (1.0 / BITRATE)
+        by_name = st.by_name
+        by_name[name] = by_name.get(name, 0) + 1
 
     # sending -------------------------------------------------------------------------
     def send(self, name: str, values: dict[str, float | int | str]) -> None:
         """Encode ``values`` with the DBC (saturating) and put the frame on the bus."""
         data = self.codec.encode(name, values)
-        fid = self.codec.frame_id(name)
+        fid = self._ids.get(name)
+        if fid is None:
+            fid = self._ids[name] = self.codec.frame_id(name)
         ts = self.now()
         self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
                                   timestamp=ts))

@@ -286,8 +286,7 @@ class ControllerNode:
     async def _wait_sync(self) -> None:
         """Real time: sleep to the next absolute deadline; count missed cycles."""
         if self.cfg.mode == "lockstep":
-            await asyncio.sleep(0)
-            return
+            return  # SYNC k+1 follows as soon as cycle k is done
         Ts = self.cfg.Ts
         deadline = self._t0_wall + self.sync_index * Ts
         now = time.monotonic()

@@ -174,7 +174,10 @@ def test_cancel_mid_run_stops_safely_and_keeps_the_trace(short_scenario, tmp_pat
     assert volts == [0.0] * 4
     lines = path.read_text().splitlines()
     assert all(line.startswith("(") and "#" in line for line in lines)
-    assert lines[-1].endswith("000#8000") or any(li.endswith("000#8000") for li in lines[-20:])
+    assert any(li.endswith("000#8000") for li in lines)  # NMT pre-operational, all nodes
+    for n in range(1, 5):  # each drive's last command: disable voltage, 0 V
+        last = [li for li in lines if f" 20{n}#" in li][-1]
+        assert last.endswith(f"20{n}#00000000"), last
 
 
 def test_bad_interface_is_a_clear_error() -> None:

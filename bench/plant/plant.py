@@ -34,7 +34,7 @@ from bench.plant.loads import normal_forces, patch_radii
 from bench.scenario import Scenario
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PlantSnapshot:
     """The plant's true state at one instant, with the contact quantities (SI units)."""
 
