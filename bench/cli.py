@@ -113,25 +113,27 @@ def _direct_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path):
                "mode": "direct"}
     write_json(out / "metrics.json", metrics)
     write_json(out / "summary.json", {"params": sc.to_dict(), "energy": res.energy_ledger})
-    return metrics, None
+    return metrics, res.recorder.arrays()
 
 
-def _one(args: argparse.Namespace, sc: Scenario, letter: str, out: Path) -> tuple[dict, int]:
+def _one(args: argparse.Namespace, sc: Scenario, letter: str, out: Path
+         ) -> tuple[dict, int, dict]:
+    """Run one controller (bus or direct); metrics, exit code, timeseries columns."""
     if args.direct:
-        metrics, _ = _direct_run(args, sc, letter, out)
-        return metrics, 0
+        metrics, cols = _direct_run(args, sc, letter, out)
+        return metrics, 0, cols
     metrics, res = _bus_run(args, sc, letter, out)
     code = res.outcome.exit_code
     if code != 0:
         print(f"skidbench: controller {letter} stopped: {res.outcome.reason}", file=sys.stderr)
-    return metrics, code
+    return metrics, code, res.timeseries.arrays()
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     sc = _scenario(args)
     letter = _check_controller(args.controller)
     out = out_dir(args.out)
-    metrics, code = _one(args, sc, letter, out)
+    metrics, code, _ = _one(args, sc, letter, out)
     if "e_p_max" in metrics:
         print(format_text({letter: metrics}))
     print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'}"
@@ -142,14 +144,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     sc = _scenario(args)
     out = out_dir(args.out)
-    results, worst = {}, 0
+    results, runs, walls, loads, worst = {}, {}, {}, {}, 0
     for letter in CONTROLLERS:
-        metrics, code = _one(args, sc, letter, out_dir(out / letter))
+        metrics, code, cols = _one(args, sc, letter, out_dir(out / letter))
         worst = max(worst, code)
         if code != 0 or "e_p_max" not in metrics:
             continue
         results[letter] = {k: v for k, v in metrics.items()
                            if k not in ("bus_stats", "outcome")}
+        runs[letter] = cols
+        walls[letter] = metrics["wall_time_s"]
+        if "bus_stats" in metrics:
+            loads[letter] = metrics["bus_stats"].get("bus_load")
         if not args.quiet:
             print(f"controller {letter}: {metrics['wall_time_s']:.2f} s wall, "
                   f"{metrics['T'] / metrics['wall_time_s']:.1f}x real time", file=sys.stderr)
@@ -159,9 +165,22 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                       f"{args.bus} bus, {args.mode}"})
     (out / "table.md").write_text(format_markdown(results))
     (out / "table.csv").write_text(format_csv(results))
+    if results:
+        from bench.report import write_report
+        from controllers.trajectory import DesiredTrajectory
+
+        meta = {"params": sc.to_dict(), "loop": "direct" if args.direct else
+                f"{args.bus} bus, {args.mode}",
+                "wall time per controller (s)": {k: round(v, 2) for k, v in walls.items()},
+                "simulated / wall time": {k: round(results[k]["T"] / v, 1)
+                                          for k, v in walls.items()}}
+        if loads:
+            meta["measured bus load"] = {k: f"{v * 100:.1f} %" for k, v in loads.items() if v}
+        write_report(out, results, runs, DesiredTrajectory(sc.motion.spec).phases(), meta)
     print("Quality indexes (the paper's Table 5)")
     print(format_text(results))
-    print(f"wrote {out / 'metrics.json'}, {out / 'table.md'}, {out / 'table.csv'}")
+    print(f"wrote {out / 'metrics.json'}, {out / 'report.md'}, {out / 'report.html'}, "
+          f"{out / 'table.csv'}")
     return worst
 
 
