@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= runs/paper
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean can-utils
 
 $(BIN)/python:
 	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "skidbench needs Python >= 3.11"'
@@ -23,9 +23,16 @@ $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
 demo: $(VENV)/.installed
 	$(BIN)/skidbench compare --out $(OUT)
 
-test: $(VENV)/.installed-dev
+test: $(VENV)/.installed-dev can-utils
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# can-utils (log2asc, canplayer) for the trace compatibility test, from Debian's packages
+# when we may install them; without them that one test skips and says why.
+can-utils:
+	@command -v log2asc >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
+	  && (apt-get update -qq && apt-get install -y -qq can-utils) >/dev/null 2>&1; } \
+	  || echo "can-utils not installed: the log2asc trace test will be skipped"
 
 lint: $(VENV)/.installed-dev
 	$(BIN)/ruff check .

@@ -22,6 +22,7 @@ import numpy as np
 
 import dbc
 from bench.bus import open_bus
+from bench.estimation import estimator_metrics
 from bench.metrics import quality_indexes
 from bench.robot import EmulatedRobot, RobotNode, RobotOptions
 from bench.scenario import Scenario
@@ -186,8 +187,11 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str = "virtual",
         if trace is not None:
             trace.close()
     merged = merge_truth(plant_log, control_log)
-    metrics = quality_indexes(merged.arrays()) if len(merged) > 1 else {}
+    arrays = merged.arrays()
+    metrics = quality_indexes(arrays) if len(merged) > 1 else {}
     if metrics:
+        metrics["estimator"] = {"kind": type(estimator or IdealEstimator()).__name__,
+                                **estimator_metrics(arrays, scenario.robot.geometry.wheel_y)}
         metrics["bus"] = bus_metrics(control_log)
         metrics["timing"] = timing_summary(outcome, scenario.control.Ts)
     return BusRun(controller=letter, outcome=outcome, metrics=metrics, timeseries=merged,

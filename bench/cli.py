@@ -9,6 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from bench.estimation import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator, make_sensors
 from bench.outputs import out_dir, write_json
 from bench.plant.plant import Plant
 from bench.scenario import Scenario, ScenarioError, load_scenario, parameter_table
@@ -43,6 +44,9 @@ def _add_bus_args(p: argparse.ArgumentParser, mode_default: str = "lockstep") ->
                    help=f"time model (default {mode_default})")
     p.add_argument("--dbc", metavar="FILE", help="bus definition (default: packaged granite.dbc)")
     p.add_argument("--trace-channel", default="can0", help="channel name in trace.log")
+    p.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATORS,
+                   help="platform velocity for slip compensation: EKF from IMU/GNSS/encoders "
+                        "(default) or the ideal (true) velocity")
 
 
 def _progress(quiet: bool, label: str):
@@ -91,7 +95,8 @@ def _bus_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path):
                 show(k * sc.control.Ts, n * sc.control.Ts)
     res = run_on_bus(sc, letter, interface=args.bus, channel=args.channel, mode=args.mode,
                      trace_path=out / "trace.log", trace_channel=args.trace_channel,
-                     progress=progress, codec=_codec(args))
+                     progress=progress, codec=_codec(args),
+                     estimator=make_estimator(sc, args.estimator))
     if show is not None:
         show(1.0, 1.0)
     res.timeseries.write_csv(out / "timeseries.csv")
@@ -107,7 +112,9 @@ def _bus_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path):
 def _direct_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path):
     from bench.simulate import run_direct
 
-    res = run_direct(sc, letter, progress=_progress(args.quiet, f"controller {letter}"))
+    sensors = make_sensors(sc) if args.estimator == "ekf" else None
+    res = run_direct(sc, letter, progress=_progress(args.quiet, f"controller {letter}"),
+                     estimator=make_estimator(sc, args.estimator), sensors=sensors)
     res.recorder.write_csv(out / "timeseries.csv")
     metrics = {**res.metrics, "controller": letter, "wall_time_s": res.wall_time,
                "mode": "direct"}
@@ -203,6 +210,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     import asyncio
 
     from bench.can_run import bus_metrics, serve_controller
+    from bench.estimation import estimator_metrics
     from controllers.candump import TraceWriter
     from controllers.node import CONTROL_LOG_COLUMNS
 
@@ -214,7 +222,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
     log = Recorder(CONTROL_LOG_COLUMNS)
     try:
         outcome = asyncio.run(serve_controller(sc, letter, args.bus, args.channel, args.mode,
-                                               trace, log, codec=codec))
+                                               trace, log, codec=codec,
+                                               estimator=make_estimator(sc, args.estimator)))
     except (KeyboardInterrupt, asyncio.CancelledError):
         print("skidbench: interrupted; drives stopped safely", file=sys.stderr)
         return 130
@@ -224,6 +233,11 @@ def cmd_controller(args: argparse.Namespace) -> int:
     if out is not None:
         log.write_csv(out / "timeseries.csv")
         metrics = bus_metrics(log) if len(log) > 1 else {}
+        if metrics:
+            a = log.arrays()
+            metrics["estimator"] = estimator_metrics(
+                {"vx_hat": a["vx_hat"], "Omega_hat": a["Omega_hat"], "vx": a["vx_ref"],
+                 "Omega": a["Omega_ref"], "nees3": a["nees3"]}, sc.robot.geometry.wheel_y)
         write_json(out / "metrics.json", {**metrics, "controller": letter,
                                           "outcome": {"exit_code": outcome.exit_code,
                                                       "reason": outcome.reason,
@@ -287,6 +301,62 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_busload(args: argparse.Namespace) -> int:
+    """Bus load of the DBC's frames at ``--rate`` Hz: warn above 50 %, fail above 100 %."""
+    from bench.busload import compute_busload, format_table
+
+    try:
+        rate = float(args.rate)
+    except ValueError:
+        raise UsageError(f"--rate {args.rate!r}: expected a number of Hz, e.g. 200") from None
+    try:
+        bitrate = int(args.bitrate) if args.bitrate is not None else None
+    except ValueError:
+        raise UsageError(f"--bitrate {args.bitrate!r}: expected an integer bit/s, "
+                         "e.g. 500000") from None
+    if not (math.isfinite(rate) and rate > 0):
+        raise UsageError(f"--rate must be a finite number > 0 Hz, got {args.rate}")
+    if bitrate is not None and bitrate <= 0:
+        raise UsageError(f"--bitrate must be > 0 bit/s, got {args.bitrate}")
+    result = compute_busload(_codec(args).db, bitrate=bitrate, control_rate=rate)
+    print(format_table(result))
+    load = result.load * 100
+    if load > 100:
+        print(f"skidbench: error: bus overloaded: {load:.1f} % at {rate:g} Hz", file=sys.stderr)
+    elif load > 50:
+        print(f"warning: bus load {load:.1f} % at {rate:g} Hz is above 50 %", file=sys.stderr)
+    print(f"bus load: {load:.1f} % of {result.bitrate} bit/s")
+    return 1 if load > 100 else 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Recompute the indexes from a candump trace; report what was skipped."""
+    from bench.replay import replay
+
+    trace = Path(args.trace)
+    if not trace.is_file():
+        raise UsageError(f"trace file not found: {trace}" if not trace.exists()
+                         else f"trace {trace} is not a file")
+    sc = _scenario(args)
+    codec = _codec(args)
+    out = out_dir(args.out)
+    metrics = replay(trace, sc, out, codec=codec)
+    info = metrics["replay"]
+    print(format_text({"replay": metrics}))
+    skipped = ", ".join(f"{n} {r}" for r, n in info["skipped_reasons"].items())
+    print(f"{info['frames']} frames, {info['cycles']} control cycles; "
+          f"skipped {info['skipped_lines']} line(s)" + (f" ({skipped})" if skipped else ""))
+    if info["unknown_ids"]:
+        print("unknown IDs: " + ", ".join(f"{k} x{v}" for k, v in info["unknown_ids"].items()))
+    if info["missing"]:
+        print("frame types never seen: " + ", ".join(info["missing"]))
+    if not args.quiet:
+        for note in info["notes"]:
+            print(f"note: {note}")
+    print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="skidbench", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -329,6 +399,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("params", help="print the parameter table (key, default, unit, source)")
     p.add_argument("--out", metavar="FILE", help="write Markdown to FILE")
     p.set_defaults(func=cmd_params)
+
+    p = sub.add_parser("busload", help="bus load of the DBC's frames (worst-case stuffing)")
+    p.add_argument("--rate", default="200", metavar="HZ", help="control rate (default 200)")
+    p.add_argument("--bitrate", metavar="BPS", help="bit rate (default: the DBC's, 1000000)")
+    p.add_argument("--dbc", metavar="FILE", help="bus definition (default: packaged granite.dbc)")
+    p.set_defaults(func=cmd_busload)
+
+    p = sub.add_parser("replay", help="recompute the indexes from a candump trace")
+    p.add_argument("trace", metavar="TRACE", help="candump -L / -l log (e.g. a run's trace.log)")
+    _add_scenario_args(p)
+    p.add_argument("--dbc", metavar="FILE", help="bus definition (default: packaged granite.dbc)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(func=cmd_replay)
     return ap
 
 

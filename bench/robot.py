@@ -10,18 +10,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-
-import numpy as np
+from dataclasses import dataclass
 
 import dbc
+from bench.estimation import make_sensors
 from bench.plant.plant import Plant
 from bench.scenario import Scenario
 from bench.timeseries import plant_row
 from controllers.canio import CanPort
 from firmware_model.drive import DriveConfig, DriveDevice, Frame
-from firmware_model.gnss import Gnss, GnssConfig
-from firmware_model.imu import Imu, ImuConfig
 from firmware_model.sensor_nodes import GnssNode, ImuNode, RefPoseNode
 
 
@@ -29,10 +26,8 @@ from firmware_model.sensor_nodes import GnssNode, ImuNode, RefPoseNode
 class RobotOptions:
     """How the emulated robot is built (beyond the scenario's physics)."""
 
-    ideal_sensors: bool = True
+    ideal_sensors: bool = False  # True: IMU and GNSS without noise, bias or scale error
     reference_pose: bool = True  # publish REF_POSE / REF_VELOCITY (bench ground truth)
-    imu: ImuConfig = field(default_factory=ImuConfig)
-    gnss: GnssConfig = field(default_factory=GnssConfig)
     drive_heartbeat_period: float = 0.1
     controller_heartbeat_timeout: float = 0.5
     rpdo_timeout_syncs: int = 10
@@ -63,12 +58,10 @@ class EmulatedRobot:
             controller_heartbeat_timeout=opt.controller_heartbeat_timeout,
             rpdo_timeout_syncs=opt.rpdo_timeout_syncs, overcurrent_trip=trip), codec)
             for n in dbc.DRIVE_NODES]
-        rng = np.random.default_rng(scenario.seed)
-        imu_rng, gnss_rng = (np.random.default_rng(s) for s in rng.integers(0, 2**32, 2))
-        ideal = opt.ideal_sensors
-        self.imu = ImuNode(Imu(opt.imu, None if ideal else imu_rng, scenario.robot.com_x,
-                               scenario.robot.com_y, ideal=ideal))
-        self.gnss = GnssNode(Gnss(opt.gnss, None if ideal else gnss_rng, ideal=ideal))
+        # the same sensor models and noise streams as the direct loop (bench.estimation)
+        self.sensor_models = make_sensors(scenario, ideal=opt.ideal_sensors)
+        self.imu = ImuNode()
+        self.gnss = GnssNode()
         self.ref = RefPoseNode() if opt.reference_pose else None
         self.sensors = [s for s in (self.imu, self.gnss, self.ref) if s is not None]
         self.syncs = 0
@@ -129,8 +122,9 @@ class EmulatedRobot:
         for j, dev in enumerate(self.drives):
             out += dev.on_sync(t, s.theta[j], s.current[j], s.u[j])
             out += dev.tick(t)
-        out += self.imu.on_sync(s.ax, s.ay, s.Omega, s.Omega_dot)
-        out += self.gnss.on_sync(t, s.X, s.Y, s.psi, s.vx, s.vy, s.Omega)
+        accel, gyro, fix = self.sensor_models.measure(s)
+        out += self.imu.on_sync(accel, gyro)
+        out += self.gnss.on_sync(fix)
         if self.ref is not None:
             out += self.ref.on_sync(s.X, s.Y, s.psi, s.vx, s.vy, s.Omega)
         for sensor in self.sensors:

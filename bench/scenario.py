@@ -139,6 +139,61 @@ class Control:
 
 
 @dataclass(frozen=True)
+class ImuSection:
+    """IMU mounting and error model (firmware_model.imu; docs/ESTIMATOR.md)."""
+
+    mount_x: float = _p("m", "bench: at point A (DESIGN.md default)")
+    mount_y: float = _p("m", "bench: at point A")
+    gyro_noise_density: float = _p("rad/s/sqrt(Hz)", "issue spec: 0.004 deg/s/sqrt(Hz)",
+                                   nonneg=True)
+    gyro_bias_max: float = _p("rad/s", "issue spec: bias up to 0.5 deg/s", nonneg=True)
+    gyro_bias_rw: float = _p("rad/s/sqrt(s)", "MEMS class, ~120 deg/h/sqrt(h) (pessimistic)",
+                             nonneg=True)
+    accel_noise_density: float = _p("m/s^2/sqrt(Hz)", "issue spec: 100 ug/sqrt(Hz)",
+                                    nonneg=True)
+    accel_bias_max: float = _p("m/s^2", "issue spec: bias up to 0.02 m/s^2", nonneg=True)
+    accel_bias_rw: float = _p("m/s^2/sqrt(s)", "MEMS class", nonneg=True)
+    scale_factor_max: float = _p("-", "MEMS datasheet class, 0.2 %", nonneg=True)
+
+    def config(self, Ts: float):
+        """The firmware model's ImuConfig, sampled at the control rate."""
+        from firmware_model.imu import ImuConfig
+
+        return ImuConfig(mount_x=self.mount_x, mount_y=self.mount_y, rate_hz=1.0 / Ts,
+                         gyro_noise_density=self.gyro_noise_density,
+                         gyro_bias_max=self.gyro_bias_max, gyro_bias_rw=self.gyro_bias_rw,
+                         accel_noise_density=self.accel_noise_density,
+                         accel_bias_max=self.accel_bias_max, accel_bias_rw=self.accel_bias_rw,
+                         scale_factor_max=self.scale_factor_max)
+
+
+@dataclass(frozen=True)
+class GnssSection:
+    """GNSS receiver (firmware_model.gnss): 10 Hz velocity and position of the antenna."""
+
+    rate_hz: float = _p("Hz", "issue spec: 10 Hz", positive=True)
+    lever_x: float = _p("m", "bench: antenna above A")
+    lever_y: float = _p("m", "bench: antenna above A")
+    vel_sigma: float = _p("m/s", "issue spec: 0.02 m/s (RTK-class velocity)", nonneg=True)
+    pos_sigma: float = _p("m", "issue spec: 0.02 m (RTK fix)", nonneg=True)
+    latency: float = _p("s", "bench: 0; e.g. 0.1 for a typical receiver", nonneg=True)
+    dropouts: tuple[tuple[float, ...], ...] = _p(
+        "s", "test events: list of [t_start, t_end] without fix (robot time)")
+    outliers: tuple[tuple[float, ...], ...] = _p(
+        "s, m, m", "test events: list of [t, dx, dy] position jumps (robot time)")
+
+    def config(self):
+        """The firmware model's GnssConfig."""
+        from firmware_model.gnss import GnssConfig
+
+        return GnssConfig(rate_hz=self.rate_hz, lever_x=self.lever_x, lever_y=self.lever_y,
+                          vel_sigma=self.vel_sigma, pos_sigma=self.pos_sigma,
+                          latency=self.latency,
+                          dropouts=tuple((a, b) for a, b in self.dropouts),
+                          outliers=tuple((t, x, y) for t, x, y in self.outliers))
+
+
+@dataclass(frozen=True)
 class Sim:
     """Numerical settings of the plant."""
 
@@ -156,6 +211,8 @@ class Scenario:
     drives: Drives
     motion: Motion
     control: Control
+    imu: ImuSection
+    gnss: GnssSection
     sim: Sim
 
     @property
@@ -168,14 +225,17 @@ class Scenario:
         d = asdict(self)
         d["ground"]["mu_s"] = list(self.ground.mu_s)
         d["ground"]["mu_k"] = list(self.ground.mu_k)
+        d["gnss"]["dropouts"] = [list(e) for e in self.gnss.dropouts]
+        d["gnss"]["outliers"] = [list(e) for e in self.gnss.outliers]
         return d
 
 
 SECTIONS: dict[str, type] = {
     "robot": Robot, "ground": Ground, "drives": Drives, "motion": Motion,
-    "control": Control, "sim": Sim,
+    "control": Control, "imu": ImuSection, "gnss": GnssSection, "sim": Sim,
 }
 PER_WHEEL = {("ground", "mu_s"), ("ground", "mu_k")}
+EVENT_LISTS = {("gnss", "dropouts"): 2, ("gnss", "outliers"): 3}  # key -> numbers per event
 INTEGER_KEYS = {("drives", "encoder_increments"), ("sim", "substeps")}
 
 
@@ -211,6 +271,15 @@ def _build_section(name: str, cls: type, raw: Any) -> Any:
         if fname not in raw:
             raise ScenarioError(f"missing key {key}")
         value = raw[fname]
+        if (name, fname) in EVENT_LISTS:
+            width = EVENT_LISTS[(name, fname)]
+            if not isinstance(value, list) or not all(
+                    isinstance(ev, list) and len(ev) == width for ev in value):
+                raise ScenarioError(f"{key} must be a list of [{width} numbers] lists, "
+                                    f"got {value!r}")
+            values[fname] = tuple(tuple(_number(f"{key}[{i + 1}]", v) for v in ev)
+                                  for i, ev in enumerate(value))
+            continue
         if (name, fname) in PER_WHEEL:
             items = value if isinstance(value, list) else [value] * 4
             if len(items) != 4:

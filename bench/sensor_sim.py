@@ -24,7 +24,7 @@ from bench.simulate import RunResult, run_direct
 from controllers.config import Geometry
 from controllers.ekf import EkfConfig, EkfEstimator
 from controllers.estimator import PlatformEstimate, SensorSample
-from firmware_model.gnss import Gnss, GnssConfig
+from firmware_model.gnss import Gnss, GnssConfig, GnssFix
 from firmware_model.imu import Imu, ImuConfig, interval_mean_motion
 
 
@@ -67,21 +67,10 @@ class SimulatedSensors:
 
     def ekf_config(self, Ts: float, **changes: Any) -> EkfConfig:
         """An EkfConfig whose placement and noise model match these sensors."""
-        i, g = self.imu_cfg, self.gnss_cfg
-        cfg = EkfConfig(
-            Ts=Ts, imu_x=i.mount_x, imu_y=i.mount_y, gnss_lever_x=g.lever_x,
-            gnss_lever_y=g.lever_y, gnss_latency=g.latency,
-            gyro_noise_density=i.gyro_noise_density, gyro_bias_max=i.gyro_bias_max,
-            gyro_bias_rw=i.gyro_bias_rw, gyro_lsb=i.gyro_lsb,
-            accel_noise_density=i.accel_noise_density, accel_bias_max=i.accel_bias_max,
-            accel_bias_rw=i.accel_bias_rw, accel_lsb=i.accel_lsb,
-            scale_factor_max=i.scale_factor_max, gnss_vel_sigma=g.vel_sigma,
-            gnss_pos_sigma=g.pos_sigma, gnss_vel_lsb=g.vel_lsb, gnss_pos_lsb=g.pos_lsb,
-            imu_sampling=self.imu_sampling)
-        return replace(cfg, **changes)
+        return ekf_config_for(self.imu_cfg, self.gnss_cfg, Ts, self.imu_sampling, **changes)
 
-    def __call__(self, snap: PlantSnapshot, sample: SensorSample) -> SensorSample:
-        """The sample with this cycle's IMU reading and, when one is due, a GNSS fix."""
+    def measure(self, snap: PlantSnapshot) -> tuple[Any, Any, GnssFix | None]:
+        """This cycle's IMU sample (accel, gyro) and the GNSS fix if one is due, else None."""
         prev, self._prev = self._prev, snap
         dt = snap.t - prev.t if prev is not None else 0.0
         if self.imu_sampling == "mean" and prev is not None and dt > 0:
@@ -90,15 +79,36 @@ class SimulatedSensors:
         else:
             motion = (snap.ax, snap.ay, snap.Omega, snap.Omega_dot)
         accel, gyro = self.imu.measure(*motion)
-        out = replace(sample, imu_accel=accel, imu_gyro=gyro)
         truth = (snap.X, snap.Y, snap.psi, snap.vx, snap.vy, snap.Omega)
         if self.gnss.due(snap.t):
-            fix = self.gnss.measure(snap.t, *truth)
+            return accel, gyro, self.gnss.measure(snap.t, *truth)
+        self.gnss.observe(snap.t, *truth)
+        return accel, gyro, None
+
+    def __call__(self, snap: PlantSnapshot, sample: SensorSample) -> SensorSample:
+        """The sample with this cycle's IMU reading and, when one is due, a GNSS fix."""
+        accel, gyro, fix = self.measure(snap)
+        out = replace(sample, imu_accel=accel, imu_gyro=gyro)
+        if fix is not None:
             out = replace(out, gnss_velocity=(fix.vel_x, fix.vel_y),
                           gnss_position=(fix.pos_x, fix.pos_y), gnss_fix=fix.fix)
-        else:
-            self.gnss.observe(snap.t, *truth)
         return out
+
+
+def ekf_config_for(i: ImuConfig, g: GnssConfig, Ts: float, imu_sampling: str = "mean",
+                   **changes: Any) -> EkfConfig:
+    """An EkfConfig whose placement and noise model match these sensor configurations."""
+    cfg = EkfConfig(
+        Ts=Ts, imu_x=i.mount_x, imu_y=i.mount_y, gnss_lever_x=g.lever_x,
+        gnss_lever_y=g.lever_y, gnss_latency=g.latency,
+        gyro_noise_density=i.gyro_noise_density, gyro_bias_max=i.gyro_bias_max,
+        gyro_bias_rw=i.gyro_bias_rw, gyro_lsb=i.gyro_lsb,
+        accel_noise_density=i.accel_noise_density, accel_bias_max=i.accel_bias_max,
+        accel_bias_rw=i.accel_bias_rw, accel_lsb=i.accel_lsb,
+        scale_factor_max=i.scale_factor_max, gnss_vel_sigma=g.vel_sigma,
+        gnss_pos_sigma=g.pos_sigma, gnss_vel_lsb=g.vel_lsb, gnss_pos_lsb=g.pos_lsb,
+        imu_sampling=imu_sampling)
+    return replace(cfg, **changes)
 
 
 @dataclass

@@ -18,7 +18,7 @@ from bench.metrics import quality_indexes
 from bench.plant.plant import Plant, PlantSnapshot
 from bench.scenario import Scenario
 from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder, plant_row
-from controllers.estimates import estimate_sd
+from controllers.estimates import estimate_sd, nees3
 from controllers.estimator import Estimator, IdealEstimator, SensorSample
 from controllers.trajectory import DesiredTrajectory
 from controllers.wheel_law import WheelController
@@ -56,6 +56,8 @@ def run_direct(scenario: Scenario, controller: str, *, plant: Plant | None = Non
     """
     import time
 
+    from bench.estimation import estimator_metrics
+
     wall0 = time.perf_counter()
     plant = plant if plant is not None else Plant(scenario)
     trajectory = DesiredTrajectory(scenario.motion.spec)
@@ -83,14 +85,18 @@ def run_direct(scenario: Scenario, controller: str, *, plant: Plant | None = Non
         out = law.step(d.v_x, d.Omega, omega_meas, est)
         rec.add(plant_row(snap) + [d.X, d.Y, d.psi, d.v_x, d.Omega, *out.omega_d, *out.error,
                                    *out.u, *out.slip_hat, est.v_x, est.v_y, est.Omega,
-                                   *estimate_sd(est, scenario.robot.geometry)])
+                                   *estimate_sd(est, scenario.robot.geometry),
+                                   nees3(est, (snap.vx, snap.vy, snap.Omega))])
         if k == n:
             break
         plant.step(u_active, Ts)
         u_active = list(out.u)
         if progress is not None and k % 200 == 0:
             progress(t, n * Ts)
-    metrics = quality_indexes(rec.arrays())
+    arrays = rec.arrays()
+    metrics = quality_indexes(arrays)
+    metrics["estimator"] = {"kind": type(estimator).__name__,
+                            **estimator_metrics(arrays, scenario.robot.geometry.wheel_y)}
     return RunResult(controller=law.variant.name, metrics=metrics, recorder=rec,
                      energy_ledger=plant.energy_ledger(),
                      wall_time=time.perf_counter() - wall0)

@@ -26,7 +26,7 @@ E = its exact time integral since the start (J)."""
 CONTROL_COLUMNS = (["X_d", "Y_d", "psi_d", "vx_d", "Omega_d"] + _wheel_cols("omega_d")
                    + _wheel_cols("e") + _wheel_cols("u_cmd") + _wheel_cols("shat")
                    + ["vx_hat", "vy_hat", "Omega_hat", "vx_hat_sd", "vy_hat_sd", "Omega_hat_sd"]
-                   + _wheel_cols("shat_sd"))
+                   + _wheel_cols("shat_sd") + ["nees3"])
 """What the controller wanted and estimated (``*_sd``: the estimator's 1-sigma, NaN if none)."""
 
 

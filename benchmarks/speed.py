@@ -46,7 +46,7 @@ REALTIME_SECONDS = 60.0
 QUICK_REALTIME_SECONDS = 10.0
 PLANT_STEPS = 2000
 REPEAT = 3
-BASELINE_UNITS = 2000
+BASELINE_UNITS = 20_000
 CHANNEL = "skidbench-speed"
 
 TINY_MOTION = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
@@ -324,7 +324,8 @@ def format_report(r: dict[str, Any]) -> str:
         d, lk = r["direct"][letter]["rtf"], r["lockstep"][letter]["rtf"]
         lines.append(f"  {'controller ' + letter:<{w - 2}}{d:10.1f}{lk:12.1f}{d / lk:17.2f}")
 
-    lines += ["", f"{f'Frames on the bus ({raw["frames_per_cycle"]:.2f} per cycle)':<{w}}"
+    head = f"Frames on the bus ({raw['frames_per_cycle']:.2f} per cycle)"
+    lines += ["", f"{head:<{w}}"
                   f"{'frames/s':>10}{'sim s/wall s':>14}{'full/raw':>10}",
               f"  {'raw python-can virtual bus':<{w - 2}}{raw['frames_per_s']:10.0f}"
               f"{raw['rtf']:14.1f}{1.0:10.3f}"]

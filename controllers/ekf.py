@@ -13,9 +13,12 @@ read cov[0:3, 0:3]:
   a_A = f - b_a - Omega_dot z x r_AP + Omega^2 r_AP,
   v_x' = a_Ax + Omega v_y, v_y' = a_Ay - Omega v_x, pose kinematics of A,
   Omega' = Omega_dot, Omega_dot a random walk (angular jerk white noise), biases
-  random walks. Integrated with Heun's method over the cycle (the IMU sample of
-  the previous and of this cycle as the input at the ends).
-* updates: the gyro z = Omega + b_gz every cycle; GNSS antenna velocity
+  random walks. Integrated with Heun's method over the cycle: with
+  ``imu_sampling="mean"`` (an IMU that reports the mean over its sample period)
+  this cycle's sample is held over the cycle, with "instant" the samples of the
+  previous and of this cycle are the inputs at the two ends.
+* updates: the gyro z = Omega + b_gz every cycle (for "mean" samples the mean
+  over the cycle, Omega - Omega_dot Ts/2 + b_gz); GNSS antenna velocity
   R(psi) (v + Omega z x l) and position (X, Y) + R(psi) l at 10 Hz, each behind a
   chi-square innovation gate; a zero-velocity update (v = 0, Omega = 0) while all
   four encoders read standstill, gated as well.

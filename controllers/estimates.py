@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from controllers.config import Geometry
 from controllers.estimator import PlatformEstimate
 
@@ -23,3 +25,14 @@ def estimate_sd(est: PlatformEstimate, geometry: Geometry) -> list[float]:
     for y in geometry.wheel_y:
         sd.append(math.sqrt(max(var_vx - 2 * y * c_vo + y * y * var_om, 0.0)))
     return sd
+
+
+def nees3(est: PlatformEstimate, truth: tuple[float, float, float] | None) -> float:
+    """NEES of (v_x, v_y, Omega) against a true velocity; NaN without covariance or truth."""
+    if est.cov is None or truth is None:
+        return math.nan
+    e = np.array([est.v_x - truth[0], est.v_y - truth[1], est.Omega - truth[2]])
+    try:
+        return float(e @ np.linalg.solve(np.asarray(est.cov)[:3, :3], e))
+    except np.linalg.LinAlgError:
+        return math.nan

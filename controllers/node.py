@@ -30,7 +30,7 @@ from controllers.cia402_master import (
     drive_state,
     next_controlword,
 )
-from controllers.estimates import estimate_sd
+from controllers.estimates import estimate_sd, nees3
 from controllers.estimator import Estimator, PlatformEstimate, SensorSample
 from controllers.trajectory import DesiredTrajectory
 from controllers.wheel_law import ControlOutput, WheelController
@@ -58,7 +58,7 @@ CONTROL_LOG_COLUMNS = (
     + [f"omega_d{j}" for j in range(1, 5)] + [f"e{j}" for j in range(1, 5)]
     + [f"u_cmd{j}" for j in range(1, 5)] + [f"shat{j}" for j in range(1, 5)]
     + ["vx_hat", "vy_hat", "Omega_hat", "vx_hat_sd", "vy_hat_sd", "Omega_hat_sd"]
-    + [f"shat_sd{j}" for j in range(1, 5)]
+    + [f"shat_sd{j}" for j in range(1, 5)] + ["nees3"]
     + [f"omega_m{j}" for j in range(1, 5)] + [f"i_m{j}" for j in range(1, 5)]
     + [f"u_m{j}" for j in range(1, 5)]
     + ["X_ref", "Y_ref", "psi_ref", "vx_ref", "vy_ref", "Omega_ref"]
@@ -383,7 +383,8 @@ class ControllerNode:
         dv = list(self.drives.values())
         self.record([self.sync_index - 1, t, d.X, d.Y, d.psi, d.v_x, d.Omega, *out.omega_d,
                      *out.error, *out.u, *out.slip_hat, est.v_x, est.v_y, est.Omega,
-                     *estimate_sd(est, self.law.geometry), *(x.omega for x in dv),
+                     *estimate_sd(est, self.law.geometry), nees3(est, self._ref_vel),
+                     *(x.omega for x in dv),
                      *(x.current for x in dv), *(x.voltage for x in dv), *ref_p, *ref_v])
 
     async def _control(self) -> None:

@@ -11,8 +11,8 @@ import math
 
 import dbc
 from firmware_model.drive import Frame
-from firmware_model.gnss import Gnss
-from firmware_model.imu import Imu
+from firmware_model.gnss import GnssFix
+from firmware_model.imu import Vec3
 from firmware_model.nmt import NmtSlave, NmtState
 
 
@@ -55,34 +55,28 @@ class SensorNode:
 
 
 class ImuNode(SensorNode):
-    """Publishes IMU_ACCEL and IMU_GYRO every SYNC from an :class:`Imu` model."""
+    """Publishes IMU_ACCEL and IMU_GYRO every SYNC: one sample of the IMU model."""
 
-    def __init__(self, imu: Imu, heartbeat_period: float = 0.1) -> None:
+    def __init__(self, heartbeat_period: float = 0.1) -> None:
         super().__init__(dbc.IMU_NODE, heartbeat_period)
-        self.imu = imu
 
-    def on_sync(self, ax: float, ay: float, Omega: float, Omega_dot: float) -> list[Frame]:
+    def on_sync(self, accel: Vec3, gyro: Vec3) -> list[Frame]:
+        """Frames for one sample (specific force m/s^2, rates rad/s, sensor axes)."""
         if not self.nmt.pdo_allowed:
             return []
-        f, w = self.imu.measure(ax, ay, Omega, Omega_dot)
-        return [(dbc.IMU_ACCEL, {"AccelX": f[0], "AccelY": f[1], "AccelZ": f[2]}),
-                (dbc.IMU_GYRO, {"GyroX": w[0], "GyroY": w[1], "GyroZ": w[2]})]
+        return [(dbc.IMU_ACCEL, {"AccelX": accel[0], "AccelY": accel[1], "AccelZ": accel[2]}),
+                (dbc.IMU_GYRO, {"GyroX": gyro[0], "GyroY": gyro[1], "GyroZ": gyro[2]})]
 
 
 class GnssNode(SensorNode):
-    """Publishes GNSS_VELOCITY and GNSS_POSITION at the receiver's rate (fix status inside)."""
+    """Publishes GNSS_VELOCITY and GNSS_POSITION when the receiver has a fix to report."""
 
-    def __init__(self, gnss: Gnss, heartbeat_period: float = 0.1) -> None:
+    def __init__(self, heartbeat_period: float = 0.1) -> None:
         super().__init__(dbc.GNSS_NODE, heartbeat_period)
-        self.gnss = gnss
 
-    def on_sync(self, t: float, X: float, Y: float, psi: float, vx: float, vy: float,
-                Omega: float) -> list[Frame]:
-        if not self.gnss.due(t):
-            self.gnss.observe(t, X, Y, psi, vx, vy, Omega)
-            return []
-        fix = self.gnss.measure(t, X, Y, psi, vx, vy, Omega)
-        if not self.nmt.pdo_allowed:
+    def on_sync(self, fix: GnssFix | None) -> list[Frame]:
+        """Frames for a fix (None: nothing due this cycle); no fix is reported as status 0."""
+        if fix is None or not self.nmt.pdo_allowed:
             return []
         status = 2 if fix.fix else 0
         return [(dbc.GNSS_VELOCITY, {"VelX": fix.vel_x, "VelY": fix.vel_y, "VelZ": 0.0,

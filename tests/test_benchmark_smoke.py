@@ -1,0 +1,107 @@
+"""benchmarks/speed.py runs on a tiny workload and reports every figure (no timing asserts)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench.simulate import run_steps
+from controllers.trajectory import DesiredTrajectory
+
+SPEED_PY = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
+
+
+@pytest.fixture(scope="module")
+def speed():
+    spec = importlib.util.spec_from_file_location("skidbench_speed", SPEED_PY)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    yield mod
+    sys.modules.pop(spec.name, None)
+
+
+def _cycles(sc) -> int:
+    return run_steps(DesiredTrajectory(sc.motion.spec), sc.control.Ts)
+
+
+def test_realtime_scenario_lasts_the_requested_time(speed) -> None:
+    sc = speed.realtime_scenario(60.0)
+    assert speed.manoeuvre_seconds(sc) > 11.0  # the default manoeuvre, settle time added
+    assert _cycles(sc) == 12_000
+    short = speed.realtime_scenario(10.0)  # shorter than the default manoeuvre: TINY_MOTION
+    assert speed.manoeuvre_seconds(short) == pytest.approx(0.5)
+    assert _cycles(short) == 2_000
+    assert _cycles(speed.realtime_scenario(0.5)) == 100
+    with pytest.raises(ValueError):
+        speed.realtime_scenario(0.0)
+
+
+def test_schedule_spreads_fractional_rates(speed) -> None:
+    mix = speed.frame_mix({"SYNC": 40, "HEARTBEAT_1": 2, "HEARTBEAT_127": 2}, 40)
+    by_name = {e.name: e for e in mix}
+    assert by_name["SYNC"].from_controller and by_name["HEARTBEAT_127"].from_controller
+    assert not by_name["HEARTBEAT_1"].from_controller
+    assert by_name["SYNC"].dlc == 1 and by_name["SYNC"].frame_id == 0x080
+    plan = speed._schedule(mix, 40)
+    assert sum(len(c) for c, _ in plan) == 42
+    assert sum(len(r) for _, r in plan) == 2
+    raw = speed.bench_raw_bus(mix, 40, 0.005, repeat=1, channel="smoke-raw")
+    assert raw["frames"] == 44
+    assert raw["frames_per_s"] > 0 and raw["rtf"] > 0
+
+
+def _positive(d: dict, *keys: str) -> None:
+    for k in keys:
+        assert math.isfinite(d[k]) and d[k] > 0, (k, d[k])
+
+
+def test_whole_benchmark_on_a_tiny_workload(speed, tmp_path, capsys) -> None:
+    out = tmp_path / "speed.json"
+    argv = ["--quick", "--realtime-seconds", "0.5", "--plant-steps", "20", "--repeat", "1",
+            "--json", str(out)]
+    for item in [*speed.TINY_MOTION, "motion.settle_time=0.0"]:
+        argv += ["--set", item]
+    assert speed.main(argv) == 0
+    text = capsys.readouterr().out
+    for head in ("Cost per control period", "physics alone", "direct loop, controller A",
+                 "lockstep CAN loop, controller A", "raw virtual bus", "Simulated s per wall s",
+                 "Frames on the bus", "full stack, controller A", "Real time",
+                 "SYNC |period - Ts|", "missed cycles"):
+        assert head in text, head
+    r = json.loads(out.read_text())
+    assert r["controllers"] == ["A"]
+    assert r["Ts"] == 0.005
+    _positive(r["baseline"], "us_per_unit", "drift")
+    _positive(r["plant"], "steps_per_s", "us_per_step", "rtf", "baseline_units")
+    d = r["direct"]["A"]
+    _positive(d, "sim_s", "wall_s", "rtf", "us_per_cycle")
+    assert d["cycles"] == 100
+    lk = r["lockstep"]["A"]
+    _positive(lk, "sim_s", "wall_s", "rtf", "frames", "frames_per_s", "full_over_raw",
+              "bus_load")
+    assert lk["frame_counts"]["SYNC"] >= 100
+    raw = r["raw_bus"]
+    _positive(raw, "frames", "frames_per_s", "rtf", "frames_per_cycle")
+    assert raw["cycles"] == lk["cycles"]
+    assert sum(lk["frame_counts"].values()) == lk["frames"] == raw["frames"]
+    rt = r["realtime"]
+    assert rt["controller"] == "A" and rt["exit_code"] == 0
+    _positive(rt, "sim_s", "wall_s", "rtf")
+    for key in ("period_error_s", "sync_jitter_s"):
+        assert set(rt[key]) == {"median", "p99", "max"}
+        assert all(v is not None and v >= 0 for v in rt[key].values())
+    assert rt["missed_cycles"] >= 0
+
+
+def test_bad_options_exit_2(speed, capsys) -> None:
+    assert speed.main(["--realtime-seconds", "0"]) == 2
+    assert speed.main(["--quick", "--set", "robot.nope=1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("speed.py: error:") == 2
