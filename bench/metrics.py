@@ -8,6 +8,7 @@ exact quadrature of |u_i i_i| when given, else from the sampled power.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -26,6 +27,13 @@ LOWER_IS_BETTER = dict.fromkeys(INDEX_KEYS, True)
 
 def _integral(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.trapezoid(y, t, axis=0)
+
+
+def _nanmax(a: np.ndarray, axis: int | None = None):
+    """nanmax that gives NaN for an all-NaN column without a warning (missing frames)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmax(a, axis=axis)
 
 
 def quality_indexes(ts: Mapping[str, np.ndarray], energy: np.ndarray | None = None
@@ -54,7 +62,7 @@ def quality_indexes(ts: Mapping[str, np.ndarray], energy: np.ndarray | None = No
     w, wd = wheels("omega"), wheels("omega_d")
     if w is not None and wd is not None:
         e = np.abs(wd - w)
-        per_wheel["e_omega_max"] = np.nanmax(e, axis=0).tolist()
+        per_wheel["e_omega_max"] = _nanmax(e, axis=0).tolist()
         per_wheel["eps_omega"] = _integral(t, e).tolist()
     else:
         per_wheel["e_omega_max"] = per_wheel["eps_omega"] = nan4
@@ -67,7 +75,7 @@ def quality_indexes(ts: Mapping[str, np.ndarray], energy: np.ndarray | None = No
             out[f"e_{name}_max"] = out[f"eps_{name}"] = float("nan")
             continue
         e = np.abs(a - d)
-        out[f"e_{name}_max"] = float(np.nanmax(e))
+        out[f"e_{name}_max"] = float(_nanmax(e))
         out[f"eps_{name}"] = float(_integral(t, e))
 
     X, Y, Xd, Yd = col("X"), col("Y"), col("X_d"), col("Y_d")
@@ -75,13 +83,13 @@ def quality_indexes(ts: Mapping[str, np.ndarray], energy: np.ndarray | None = No
         out["e_p_max"] = out["eps_p"] = float("nan")
     else:
         ep = np.hypot(X - Xd, Y - Yd)
-        out["e_p_max"] = float(np.nanmax(ep))
+        out["e_p_max"] = float(_nanmax(ep))
         out["eps_p"] = float(_integral(t, ep))
 
     P = wheels("P")
     E_cum = wheels("E")
     if P is not None:
-        per_wheel["P_max"] = np.nanmax(P, axis=0).tolist()
+        per_wheel["P_max"] = _nanmax(P, axis=0).tolist()
         if energy is not None:
             E = np.asarray(energy, dtype=float)
         elif E_cum is not None and len(t) > 1:

@@ -1,0 +1,68 @@
+"""B and D on the EKF over the bus: estimates only, figures in metrics.json."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from bench.can_run import run_on_bus
+from bench.cli import main
+from bench.estimation import make_estimator
+from bench.scenario import load_scenario
+from controllers.ekf import EkfEstimator
+from controllers.estimator import IdealEstimator
+
+
+@pytest.fixture(scope="module")
+def ekf_runs():
+    sc = load_scenario()
+    return {c: run_on_bus(sc, c, estimator=make_estimator(sc, "ekf")) for c in "ABCD"}
+
+
+def test_ekf_accuracy_over_the_bus(ekf_runs) -> None:
+    for letter, run in ekf_runs.items():
+        est = run.metrics["estimator"]
+        assert est["kind"] == "EkfEstimator"
+        assert est["rmse_vx"] <= 0.02, letter
+        assert est["rmse_Omega"] <= 0.01, letter
+        assert all(s <= 0.03 for s in est["rmse_slip"]), letter
+        assert est["nees_in_bounds"] >= 0.9, letter
+
+
+def test_slip_compensation_keeps_its_advantage_with_the_ekf(ekf_runs) -> None:
+    e = {c: r.metrics["e_p_max"] for c, r in ekf_runs.items()}
+    for good in "BD":
+        for bad in "AC":
+            assert e[good] < 0.5 * e[bad], e
+
+
+def test_ekf_sees_no_truth(ekf_runs) -> None:
+    """The reference frames are on the bus, but the EKF never reads them."""
+    sc = load_scenario(overrides=["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0",
+                                  "motion.phi=1.0", "motion.settle_time=0.2"])
+    from bench.robot import RobotOptions
+
+    with_ref = run_on_bus(sc, "B", estimator=make_estimator(sc, "ekf"))
+    without = run_on_bus(sc, "B", estimator=make_estimator(sc, "ekf"),
+                         options=RobotOptions(reference_pose=False))
+    assert with_ref.outcome.exit_code == without.outcome.exit_code == 0
+    assert with_ref.metrics["e_p_max"] == pytest.approx(without.metrics["e_p_max"], rel=1e-12)
+
+
+def test_estimator_choice(tmp_path) -> None:
+    sc = load_scenario()
+    assert isinstance(make_estimator(sc, "ekf"), EkfEstimator)
+    assert isinstance(make_estimator(sc, "ideal"), IdealEstimator)
+    with pytest.raises(ValueError, match="unknown estimator"):
+        make_estimator(sc, "oracle")
+    short = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
+             "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+    assert main(["run", "--controller", "D", "--quiet", "--out", str(tmp_path / "e"),
+                 *short]) == 0
+    assert main(["run", "--controller", "D", "--quiet", "--estimator", "ideal",
+                 "--out", str(tmp_path / "i"), *short]) == 0
+    ekf = json.loads((tmp_path / "e" / "metrics.json").read_text())["estimator"]
+    ideal = json.loads((tmp_path / "i" / "metrics.json").read_text())["estimator"]
+    assert ekf["kind"] == "EkfEstimator" and ideal["kind"] == "IdealEstimator"
+    assert ekf["rmse_vx"] > 10 * ideal["rmse_vx"]  # the ideal one reads the (quantised) truth
