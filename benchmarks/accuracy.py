@@ -1,0 +1,64 @@
+"""Integrator accuracy against Radau and the energy ledger's closure, as printed figures.
+
+    python benchmarks/accuracy.py [--controller A] [--substeps 1,2,3,5] [--rtol 1e-8]
+
+Runs the paper manoeuvre in the direct loop once with the reference plant
+(scipy Radau, tight tolerances; about a minute) and with the fast plant at
+several sub-step counts, and prints the final pose error and every quality
+index's relative difference. Then the ledger residual for the manoeuvre and
+for an in-place turn.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from bench.metrics import INDEX_KEYS, relative_difference
+from bench.plant.plant import Plant
+from bench.plant.reference import ReferencePlant
+from bench.scenario import load_scenario
+from bench.simulate import run_direct
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--controller", default="A")
+    ap.add_argument("--substeps", default="1,2,3,5")
+    ap.add_argument("--rtol", type=float, default=1e-8)
+    args = ap.parse_args()
+    sc = load_scenario()
+    t0 = time.perf_counter()
+    ref = run_direct(sc, args.controller, plant=ReferencePlant(sc, rtol=args.rtol, atol=1e-9))
+    print(f"reference: Radau rtol {args.rtol:g}, controller {args.controller}, "
+          f"{time.perf_counter() - t0:.0f} s wall")
+    b = ref.recorder.arrays()
+    print(f"{'substeps':>8}  {'wall s':>7}  {'final pos mm':>12}  {'heading deg':>11}  worst index")
+    for n in (int(x) for x in args.substeps.split(",")):
+        run = run_direct(load_scenario(overrides=[f"sim.substeps={n}"]), args.controller)
+        a = run.recorder.arrays()
+        dpos = math.hypot(a["X"][-1] - b["X"][-1], a["Y"][-1] - b["Y"][-1]) * 1e3
+        dpsi = abs(math.degrees(a["psi"][-1] - b["psi"][-1]))
+        diff = relative_difference(run.metrics, ref.metrics)
+        worst = max(INDEX_KEYS, key=diff.get)
+        print(f"{n:>8}  {run.wall_time:7.2f}  {dpos:12.4f}  {dpsi:11.5f}  "
+              f"{worst} {diff[worst] * 100:.3f} %")
+    for label, ledger in (("paper manoeuvre, D", run_direct(sc, "D").energy_ledger),
+                          ("in-place turn, 2 s", _turn(sc))):
+        rel = ledger["residual"] / ledger["electric_in"]
+        print(f"ledger {label}: in {ledger['electric_in']:.2f} J, residual "
+              f"{ledger['residual']:.4f} J = {rel * 100:.4f} %")
+    return 0
+
+
+def _turn(sc) -> dict[str, float]:
+    plant = Plant(sc)
+    for _ in range(400):
+        plant.step([-10.0, 10.0, -10.0, 10.0], sc.control.Ts)
+    return plant.energy_ledger()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
