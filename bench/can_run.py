@@ -118,11 +118,13 @@ async def _run_pair(scenario: Scenario, letter: str, interface: str, channel: st
                     plant_log: Recorder, control_log: Recorder, codec: dbc.Codec,
                     node_config: dict[str, Any] | None, box: dict[str, Any]
                     ) -> tuple[Outcome, dict[str, Any]]:
-    ctrl_bus = open_bus(interface, channel)
-    robot_bus = open_bus(interface, channel)
     simulated = mode == "lockstep"
     echo = interface == "udp_multicast"
-    try:
+    with contextlib.ExitStack() as stack:
+        ctrl_bus = open_bus(interface, channel)
+        stack.callback(ctrl_bus.shutdown)
+        robot_bus = open_bus(interface, channel)
+        stack.callback(robot_bus.shutdown)
         clock = None
         if not simulated:
             t0 = time.monotonic()
@@ -139,18 +141,33 @@ async def _run_pair(scenario: Scenario, letter: str, interface: str, channel: st
         box["node"], box["port"] = node, ctrl_port
         robot_node = RobotNode(robot, robot_port)
         robot_task = asyncio.create_task(robot_node.run())
-        await asyncio.sleep(0)
         for _ in range(20):  # boot-up frames before NMT start
             await asyncio.sleep(0)
+        ctrl_task = asyncio.create_task(node.run())
         try:
-            outcome = await node.run()
+            await asyncio.wait({ctrl_task, robot_task}, return_when=asyncio.FIRST_COMPLETED)
+            if robot_task.done() and not ctrl_task.done():  # the emulated robot crashed
+                ctrl_task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await ctrl_task
+                exc = robot_task.exception()
+                node.outcome.exit_code = 1
+                node.outcome.reason = (f"emulated robot stopped: {type(exc).__name__}: {exc}"
+                                       if exc else "emulated robot stopped")
+                outcome = node.outcome
+            else:
+                outcome = await ctrl_task
+        except asyncio.CancelledError:  # Ctrl-C: let the controller stop safely first
+            if not ctrl_task.done():
+                ctrl_task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await ctrl_task
+            raise
         finally:
             robot_node.stop()
-            await asyncio.wait_for(robot_task, 5.0)
+            if not robot_task.done():
+                await asyncio.wait_for(robot_task, 5.0)
         return outcome, port_summary(ctrl_port, node.sync_index * scenario.control.Ts)
-    finally:
-        for port_bus in (ctrl_bus, robot_bus):
-            port_bus.shutdown()
 
 
 def run_on_bus(scenario: Scenario, letter: str, *, interface: str = "virtual",

@@ -155,6 +155,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for letter in CONTROLLERS:
         metrics, code, cols = _one(args, sc, letter, out_dir(out / letter))
         worst = max(worst, code)
+        if code == 130:  # Ctrl-C: stop the comparison, keep what was written
+            print("skidbench: interrupted", file=sys.stderr)
+            return 130
         if code != 0 or "e_p_max" not in metrics:
             continue
         results[letter] = {k: v for k, v in metrics.items()
@@ -262,8 +265,8 @@ def _voltages(text: str) -> list[float]:
 def cmd_openloop(args: argparse.Namespace) -> int:
     sc = _scenario(args)
     u = _voltages(args.voltage)
-    if not args.duration > 0:
-        raise UsageError(f"--duration must be > 0, got {args.duration}")
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UsageError(f"--duration must be a finite number > 0, got {args.duration}")
     out = out_dir(args.out)
     plant = Plant(sc)
     Ts = sc.control.Ts

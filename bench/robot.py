@@ -87,6 +87,16 @@ class EmulatedRobot:
             out += s.boot(t)
         return out
 
+    def tick(self) -> list[Frame]:
+        """Time-driven duties between SYNCs (real time): heartbeats, heartbeat consumers."""
+        t = self.now()
+        out: list[Frame] = []
+        for dev in self.drives:
+            out += dev.tick(t)
+        for s in self.sensors:
+            out += s.tick(t)
+        return out
+
     def on_frame(self, name: str, signals: dict[str, float]) -> list[Frame]:
         """React to one frame from the bus; returns the frames to send."""
         if name == dbc.SYNC:
@@ -155,9 +165,13 @@ class RobotNode:
         self._send(robot.boot())
         last = time.monotonic()
         wait = 0.05 if idle_timeout is None else min(idle_timeout, 0.05)
+        if robot.clock is not None:
+            wait = min(wait, 0.01)  # real time: heartbeats run on the robot's own clock
         while self.running and not (until is not None and until()):
             f = port.recv_nowait()  # answer everything queued before yielding
             if f is None:
+                if robot.clock is not None:
+                    self._send(robot.tick())
                 f = await port.recv(wait)
                 if f is None:
                     if idle_timeout is not None and time.monotonic() - last > idle_timeout:

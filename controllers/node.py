@@ -25,6 +25,7 @@ from controllers.canio import CanPort, Frame
 from controllers.cia402_master import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
+    CW_FAULT_RESET,
     NMT_PRE_OPERATIONAL,
     NMT_START,
     drive_state,
@@ -47,6 +48,7 @@ from dbc import (
     REF_VELOCITY,
     SYNC,
     drive_frame_name,
+    emcy_frame_name,
     heartbeat_frame_name,
 )
 
@@ -151,6 +153,10 @@ class ControllerNode:
         self._next_heartbeat = 0.0
         self._expected: set[str] = set()
         self._silent = dict.fromkeys(cfg.drives, 0)  # consecutive cycles without TPDO1
+        self._controlling = False  # True once every drive is in Operation enabled
+        self.tolerated_emcy: list[str] = []  # EMCYs outside control: start-up (reset), stop
+        self.syncs_sent = 0  # SYNC frames actually sent (real time may skip indices)
+        self._last_cw = dict.fromkeys(cfg.drives, -1)
         self._seen: set[str] = set()
         self._sample = self._empty_sample(0.0)
         self._ref_pose: tuple[float, float, float] | None = None
@@ -167,7 +173,7 @@ class ControllerNode:
             self._by_name[t1] = ("tpdo1", n)
             self._by_name[t2] = ("tpdo2", n)
             self._by_name[heartbeat_frame_name(n)] = ("hb", n)
-            self._by_name[f"EMCY_{n}"] = ("emcy", n)
+            self._by_name[emcy_frame_name(n)] = ("emcy", n)
 
     # clock -----------------------------------------------------------------------
     @property
@@ -204,8 +210,11 @@ class ControllerNode:
             elif kind == "emcy":
                 code = int(s["ErrorCode"])
                 if code != 0:
-                    raise StopRun(f"drive {n} sent EMCY 0x{code:04X} "
-                                  f"({EMCY_TEXT.get(code, 'error')})")
+                    text = f"drive {n} sent EMCY 0x{code:04X} ({EMCY_TEXT.get(code, 'error')})"
+                    if not self._controlling:  # before control: the enable sequence resets it
+                        self.tolerated_emcy.append(text)
+                        return
+                    raise StopRun(text)
             return
         s = f.signals
         if f.name == IMU_ACCEL:
@@ -273,6 +282,7 @@ class ControllerNode:
         self.port.start_cycle(self.sync_index * self.cfg.Ts)
         self.port.send(SYNC, {"SYNC_Counter": self._sync_counter})
         self.sync_index += 1
+        self.syncs_sent += 1
         t = self.sync_time
         if t + 1e-9 >= self._next_heartbeat:
             self.port.send(heartbeat_frame_name(CONTROLLER_NODE), {"NMT_State": 0x05})
@@ -352,7 +362,11 @@ class ControllerNode:
             cws = {}
             for n, s in states.items():
                 cw = next_controlword(s)
-                cws[n] = CW_ENABLE_OPERATION if cw is None else cw
+                cw = CW_ENABLE_OPERATION if cw is None else cw
+                if cw == CW_FAULT_RESET and self._last_cw[n] == CW_FAULT_RESET:
+                    cw = CW_DISABLE_VOLTAGE  # bit 7 low first: the reset acts on its edge
+                cws[n] = cw
+            self._last_cw.update(cws)
             self._send_rpdos(cws, {})
 
     def _check_heartbeats(self) -> None:
@@ -381,16 +395,34 @@ class ControllerNode:
         ref_p = self._ref_pose or (math.nan,) * 3
         ref_v = self._ref_vel or (math.nan,) * 3
         dv = list(self.drives.values())
-        self.record([self.sync_index - 1, t, d.X, d.Y, d.psi, d.v_x, d.Omega, *out.omega_d,
+        self.record([self.syncs_sent - 1, t, d.X, d.Y, d.psi, d.v_x, d.Omega, *out.omega_d,
                      *out.error, *out.u, *out.slip_hat, est.v_x, est.v_y, est.Omega,
                      *estimate_sd(est, self.law.geometry), nees3(est, self._ref_vel),
                      *(x.omega for x in dv),
                      *(x.current for x in dv), *(x.voltage for x in dv), *ref_p, *ref_v])
 
+    def _drain_late(self) -> None:
+        """Real time: what is queued before the next SYNC came after its cycle's compute point."""
+        while True:
+            f = self.port.recv_nowait()
+            if f is None:
+                return
+            if f.name in self._by_name and self._by_name[f.name][0] in ("tpdo1", "tpdo2"):
+                self.outcome.timing.late_frames += 1
+            self._handle(f)
+
     async def _control(self) -> None:
         enabled = dict.fromkeys(self.drives, CW_ENABLE_OPERATION)
-        for k in range(self.n_cycles + 1):
+        self._controlling = True
+        k0 = self.sync_index  # SYNC index of the first control cycle
+        k = 0
+        while k <= self.n_cycles:
             await self._wait_sync()
+            if self.cfg.mode != "lockstep":
+                self._drain_late()
+                k = self.sync_index - k0  # missed cycles move the manoeuvre on with the clock
+                if k > self.n_cycles:
+                    break
             self._send_sync()
             await self._collect()
             for n, d in self.drives.items():
@@ -413,27 +445,40 @@ class ControllerNode:
             self._log(k, t, des, out, est)
             if self.port.trace is not None:
                 self.port.trace.flush()
-            self.outcome.cycles = k + 1
+            self.outcome.cycles += 1
             if self.on_cycle is not None:
                 self.on_cycle(k, self.n_cycles)
+            k += 1
 
     async def _safe_stop(self) -> None:
-        """Zero voltage, disable the power stages, NMT pre-operational."""
+        """Zero voltage, disable the power stages, NMT pre-operational (each step tried)."""
+        self._controlling = False
+        steps = (
+            ("zero voltage", lambda: self._send_rpdos(
+                dict.fromkeys(self.drives, CW_ENABLE_OPERATION), {})),
+            ("SYNC", self._send_sync),  # the zero command takes effect at this SYNC
+            ("disable", lambda: self._send_rpdos(
+                dict.fromkeys(self.drives, CW_DISABLE_VOLTAGE), {})),
+            ("NMT pre-operational", lambda: self.port.send(
+                NMT, {"NMT_Command": NMT_PRE_OPERATIONAL, "NMT_Node": 0})),
+        )
+        failed = []
+        for name, step in steps:
+            try:
+                step()
+            except Exception as exc:  # the bus may be gone: try the rest, report, never mask
+                failed.append(f"{name}: {exc}")
         try:
-            self._send_rpdos(dict.fromkeys(self.drives, CW_ENABLE_OPERATION), {})
-            self._send_sync()  # the zero command takes effect at this SYNC
-            self._send_rpdos(dict.fromkeys(self.drives, CW_DISABLE_VOLTAGE), {})
-            self.port.send(NMT, {"NMT_Command": NMT_PRE_OPERATIONAL, "NMT_Node": 0})
             for _ in range(50):  # let an in-process plant answer; keep its frames in the trace
                 await asyncio.sleep(0)
                 self._drain()
-        except Exception as exc:  # the bus may be gone; report, never mask the reason
-            if self.outcome.exit_code == 0:
-                self.outcome.exit_code = 1
-                self.outcome.reason = f"safe stop failed: {exc}"
-        finally:
-            if self.port.trace is not None:
-                self.port.trace.flush()
+        except (StopRun, Exception) as exc:
+            failed.append(f"after stop: {exc}")
+        if self.port.trace is not None:
+            self.port.trace.flush()
+        if failed and self.outcome.exit_code == 0:
+            self.outcome.exit_code = 1
+            self.outcome.reason = "safe stop incomplete: " + "; ".join(failed)
 
     async def run(self) -> Outcome:
         """Start, control ``n_cycles`` periods, stop safely; never raises for a fault."""

@@ -94,3 +94,29 @@ def test_broken_dbc_is_one_line_exit_2(tmp_path, capsys) -> None:
     bad.write_text('VERSION ""\nBO_ 385 X: 8 Y\n SG_ broken')
     assert main(["run", "--controller", "A", "--dbc", str(bad), "--out", str(tmp_path)]) == 2
     assert "broken.dbc" in capsys.readouterr().err
+
+
+def test_a_second_session_against_a_running_plant(tmp_path) -> None:
+    """Between sessions the drives lose the controller heartbeat (EMCY 0x8130, Fault);
+    the next session's enable sequence resets the fault and runs normally."""
+    group = _group()
+    plant = subprocess.Popen(CLI + ["plant", "--bus", "udp_multicast", "--channel", group,
+                                    "--mode", "realtime", *SHORT],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(1.5)
+        for session in ("first", "second"):
+            ctrl = subprocess.run(CLI + ["controller", "--controller", "A", "--bus",
+                                         "udp_multicast", "--channel", group, "--mode",
+                                         "realtime", "--out", str(tmp_path / session),
+                                         *SHORT],
+                                  capture_output=True, text=True, timeout=120)
+            assert ctrl.returncode == 0, f"{session}: {ctrl.stderr}"
+            time.sleep(1.0)  # longer than the drives' 0.5 s heartbeat timeout
+    finally:
+        plant.send_signal(signal.SIGTERM)
+        plant.communicate(timeout=30)
+    frames = [(m.arbitration_id, bytes(m.data))
+              for m in can.LogReader(str(tmp_path / "second" / "trace.log"))]
+    # the second session found the drives in Fault and reset them (controlword bit 7)
+    assert any(fid == 0x201 and data[:2] == b"\x80\x00" for fid, data in frames)

@@ -93,9 +93,13 @@ def test_drive_emcy_stops_the_run_safely(short_scenario, tmp_path) -> None:
     msgs = list(can.LogReader(str(tmp_path / "t.log")))
     codec = dbc.default_codec()
     decoded = [codec.decode(m.arbitration_id, bytes(m.data)) for m in msgs]
-    assert any(n.startswith("EMCY_") and s["ErrorCode"] == 0x2310 for n, s in decoded)
-    assert decoded[-1][0] == "NMT" or any(n == "NMT" and s["NMT_Command"] == 0x80
-                                          for n, s in decoded[-20:])
+    first_emcy = next(i for i, (n, s) in enumerate(decoded)
+                      if n.startswith("EMCY_") and s["ErrorCode"] == 0x2310)
+    after = decoded[first_emcy:]
+    assert ("NMT", {"NMT_Command": 0x80, "NMT_Node": 0}) in after  # pre-operational
+    for n in range(1, 5):  # each drive's last command after the fault: disable, 0 V
+        last = [s for name, s in after if name == f"RPDO1_{n}"][-1]
+        assert last == {"Controlword": 0, "VoltageCommand": 0.0}
 
 
 def test_controller_heartbeat_loss_faults_the_drives(short_scenario) -> None:

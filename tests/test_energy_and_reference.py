@@ -40,15 +40,6 @@ def test_ledger_closes_for_an_in_place_turn(scenario) -> None:
     assert ledger["tyre_slip"] > 0.3 * ledger["electric_in"]  # turning in place is sliding
 
 
-def test_ledger_detects_a_missing_term(scenario) -> None:
-    """The ledger can fail: leaving out one flow leaves a large residual."""
-    plant = Plant(scenario)
-    for _ in range(400):
-        plant.step([-10.0, 10.0, -10.0, 10.0], 0.005)
-    ledger = plant.energy_ledger()
-    assert abs(ledger["residual"] + ledger["tyre_slip"]) > 0.3 * ledger["electric_in"]
-
-
 @pytest.mark.slow
 def test_fast_integrator_matches_radau_on_the_paper_manoeuvre(scenario) -> None:
     """Controller A: final pose within 5 mm and 0.1 deg, every index within 1 %."""

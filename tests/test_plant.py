@@ -181,3 +181,58 @@ def test_second_order_convergence(scenario) -> None:
     e2 = np.linalg.norm(final(4) - ref)
     assert 2.8 < e1 / e2 < 6.0
     assert VCY < W0  # indices sanity
+
+
+def test_platform_equations_in_a_rotating_frame(scenario) -> None:
+    """No tyre forces: dv_Cx/dt = +Omega v_Cy, dv_Cy/dt = -Omega v_Cx (MODEL.md, Newton-Euler)."""
+    p = PlantConstants.from_scenario(scenario)
+    y = [0.0] * len(Plant(scenario).y)
+    y[VCX], y[VCY], y[OMEGA] = 1.0, 0.5, 2.0
+    dy, _ = rhs(p, y, [0.0] * 4, [0.0] * 4, [0.0] * 4)  # lifted: no ground forces
+    assert dy[VCX] == pytest.approx(2.0 * 0.5)
+    assert dy[VCY] == pytest.approx(-2.0 * 1.0)
+    assert dy[OMEGA] == 0.0
+
+
+def test_steady_turn_force_balance() -> None:
+    """In a steady turn the tyres supply the centripetal force m Omega v_C."""
+    sc = load_scenario(overrides=["robot.com_x=0.0"])
+    plant = Plant(sc)
+    run(plant, [8.0, 14.0, 8.0, 14.0], 3.0)
+    s = plant.snapshot()
+    p = plant.p
+    assert s.Omega > 0.1
+    v_cx = s.vx  # com at A: v_C = v_A
+    assert sum(s.Fy) == pytest.approx(p.m * s.Omega * v_cx, rel=0.02)
+    assert abs(sum(s.Fx) + p.m * s.Omega * s.vy) < 0.02 * p.m * abs(s.Omega * v_cx)
+
+
+def test_inlined_tyre_code_matches_the_tyre_functions(scenario) -> None:
+    """rhs inlines slip ratio, friction and the current limit for speed; they must agree."""
+    from bench.plant.dynamics import applied_voltage
+    from bench.plant.tyre import dugoff, friction, slip_angle_tan, slip_ratio
+
+    p = PlantConstants.from_scenario(scenario)
+    rng = np.random.default_rng(7)
+    Fz = normal_forces(p, 0.0, 0.0)
+    rho = patch_radii(p, Fz)
+    for _ in range(300):
+        y = [0.0] * len(Plant(scenario).y)
+        y[VCX], y[VCY], y[OMEGA] = rng.normal(0, 1, 3)
+        for j in range(4):
+            y[W0 + j] = rng.normal(0, 8)
+            y[I0 + j] = rng.normal(0, 5)
+        u = list(rng.uniform(-30, 30, 4))
+        _, c = rhs(p, y, u, Fz, rho)
+        for j in range(4):
+            vjx = y[VCX] - y[OMEGA] * p.dy[j]
+            vjy = y[VCY] + y[OMEGA] * p.dx[j]
+            rw = p.r * y[W0 + j]
+            lam = slip_ratio(vjx, rw, p.v_eps)
+            ta = slip_angle_tan(vjx, vjy, p.v_eps)
+            mu = friction(p.mu_s[j], p.mu_k[j], p.eps_r, math.hypot(vjx - rw, vjy))
+            assert c.lam[j] == pytest.approx(lam, abs=1e-12)
+            assert c.tan_alpha[j] == pytest.approx(ta, abs=1e-12)
+            assert (c.Fx[j], c.Fy[j]) == pytest.approx(
+                tuple(dugoff(lam, ta, mu, Fz[j], p.C_s, p.C_alpha)), abs=1e-9)
+            assert c.u[j] == pytest.approx(applied_voltage(p, u[j], y[W0 + j]), abs=1e-12)
