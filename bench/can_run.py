@@ -120,6 +120,7 @@ async def _run_pair(scenario: Scenario, letter: str, interface: str, channel: st
                     ) -> tuple[Outcome, dict[str, Any]]:
     simulated = mode == "lockstep"
     echo = interface == "udp_multicast"
+    install_stop_signals(asyncio.current_task())  # type: ignore[arg-type]
     with contextlib.ExitStack() as stack:
         ctrl_bus = open_bus(interface, channel)
         stack.callback(ctrl_bus.shutdown)
@@ -194,10 +195,11 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str = "virtual",
             scenario, letter, interface, channel, mode, trace, estimator,
             options or RobotOptions(), progress, plant_log, control_log,
             codec or dbc.default_codec(), node_config, box))
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, asyncio.CancelledError):  # Ctrl-C or SIGTERM
         node = box.get("node")
         outcome = node.outcome if node is not None else Outcome(130, "interrupted")
-        outcome.exit_code, outcome.reason = 130, "interrupted (Ctrl-C); drives stopped safely"
+        outcome.exit_code = 130
+        outcome.reason = "interrupted (Ctrl-C or SIGTERM); drives stopped safely"
         stats = (port_summary(box["port"], node.sync_index * scenario.control.Ts)
                  if node is not None else {})
     finally:

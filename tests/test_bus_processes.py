@@ -120,3 +120,23 @@ def test_a_second_session_against_a_running_plant(tmp_path) -> None:
               for m in can.LogReader(str(tmp_path / "second" / "trace.log"))]
     # the second session found the drives in Fault and reset them (controlword bit 7)
     assert any(fid == 0x201 and data[:2] == b"\x80\x00" for fid, data in frames)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupting_a_run_stops_safely_and_keeps_everything(sig, tmp_path) -> None:
+    """Ctrl-C / SIGTERM mid-run: exit 130, drives stopped, trace complete, results written."""
+    run = subprocess.Popen(CLI + ["run", "--controller", "B", "--mode", "realtime", "--quiet",
+                                  "--out", str(tmp_path)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    run.send_signal(sig)
+    _, err = run.communicate(timeout=60)
+    assert run.returncode == 130, err
+    assert "stopped safely" in err and "Traceback" not in err
+    msgs = list(can.LogReader(str(tmp_path / "trace.log")))
+    lines = (tmp_path / "trace.log").read_text().splitlines()
+    assert len(msgs) == len(lines) > 1000  # every line complete and readable
+    assert any(m.arbitration_id == 0 and bytes(m.data) == b"\x80\x00" for m in msgs[-80:])
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["outcome"]["exit_code"] == 130
+    assert (tmp_path / "timeseries.csv").stat().st_size > 0
