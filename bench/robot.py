@@ -8,7 +8,6 @@ that puts it on a python-can bus.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -68,8 +67,7 @@ class EmulatedRobot:
         self._drive_by_rx = {}
         for dev in self.drives:
             self._drive_by_rx[dbc.drive_frame_name("RPDO1", dev.node_id)] = dev
-        ids = {name: codec.frame_id(name) for name in codec.db.messages and
-               [m.name for m in codec.db.messages]}
+        ids = {m.name: m.frame_id for m in codec.db.messages}
         self._sort_key = lambda frame: ids[frame[0]]
 
     def now(self) -> float:
@@ -157,27 +155,22 @@ class RobotNode:
         for name, values in frames:
             self.port.send(name, values)
 
-    async def run(self, *, until: Callable[[], bool] | None = None,
-                  idle_timeout: float | None = None) -> None:
-        """Boot, then answer frames until ``until()`` is true, ``stop()`` or idle timeout."""
+    async def run(self) -> None:
+        """Boot, then answer frames until ``stop()`` (or the task is cancelled)."""
         port, robot = self.port, self.robot
         port.start_cycle(robot.now())
         self._send(robot.boot())
-        last = time.monotonic()
-        wait = 0.05 if idle_timeout is None else min(idle_timeout, 0.05)
+        wait = 0.05
         if robot.clock is not None:
             wait = min(wait, 0.01)  # real time: heartbeats run on the robot's own clock
-        while self.running and not (until is not None and until()):
+        while self.running:
             f = port.recv_nowait()  # answer everything queued before yielding
             if f is None:
                 if robot.clock is not None:
                     self._send(robot.tick())
                 f = await port.recv(wait)
                 if f is None:
-                    if idle_timeout is not None and time.monotonic() - last > idle_timeout:
-                        return
                     continue
-                last = time.monotonic()
             if f.name == dbc.SYNC:
                 port.start_cycle(robot.syncs * robot.Ts)
             self._send(robot.on_frame(f.name, f.signals))

@@ -23,7 +23,6 @@ from bench.plant.dynamics import (
     VCX,
     VCY,
     W0,
-    WheelContact,
     X,
     Y,
     rhs,
@@ -117,12 +116,6 @@ class Plant:
             self.y = ros2_step(p, self.y, h, f0, contact, Fz,
                                spin_torque_slope(p, Fz, rho, self.y[OMEGA]), f)
         self.t += dt
-
-    def contact(self) -> tuple[list[float], WheelContact]:
-        """Normal forces and the contact state (incl. applied voltages) now."""
-        Fz, rho = self._loads()
-        _, c = rhs(self.p, self.y, self.u_cmd, Fz, rho)
-        return Fz, c
 
     def snapshot(self) -> PlantSnapshot:
         """The full true state now (one extra RHS evaluation for the contact forces)."""
