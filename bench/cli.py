@@ -1,4 +1,4 @@
-"""skidbench command line: compare, run, openloop, params (and the CAN bench commands)."""
+"""skidbench: emulate a skid-steered robot on CAN and compare wheel controllers A-D."""
 
 from __future__ import annotations
 
