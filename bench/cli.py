@@ -360,6 +360,44 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from bench import sweep as sw
+
+    plan = sw.plan(args.param, args.values, args.controllers.upper(), args.scenario,
+                   args.set or [])
+    out = out_dir(args.out)
+    codec = None if args.direct else _codec(args)
+
+    def runner(sc: Scenario, letter: str) -> dict:
+        if args.direct:
+            from bench.simulate import run_direct
+
+            sensors = make_sensors(sc) if args.estimator == "ekf" else None
+            return run_direct(sc, letter, estimator=make_estimator(sc, args.estimator),
+                              sensors=sensors).metrics
+        from bench.can_run import run_on_bus
+
+        res = run_on_bus(sc, letter, interface=args.bus, channel=args.channel, mode=args.mode,
+                         codec=codec, estimator=make_estimator(sc, args.estimator))
+        if res.outcome.exit_code == 130:
+            raise KeyboardInterrupt
+        if res.outcome.exit_code != 0:
+            return {"error": res.outcome.reason}
+        return res.metrics
+
+    show = _progress(args.quiet, f"sweep {args.param}")
+    progress = (lambda done, total: show(done, total)) if show is not None else None
+    sw.run(plan, runner, progress)
+    paths = sw.write(plan, out)
+    print(sw.format_summary(plan))
+    failed = [f"{plan.label(i)}/{c}: {m['error']}" for (i, c), m in plan.results.items()
+              if "error" in m]
+    for line in failed:
+        print(f"skidbench: run failed: {line}", file=sys.stderr)
+    print(f"wrote {paths['csv']}, {paths['json']}, {paths['png']}")
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="skidbench", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -390,6 +428,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", required=True, metavar="X", help="A, B, C or D")
     p.add_argument("--out", metavar="DIR", help="write trace.log, metrics.json, timeseries.csv")
     p.set_defaults(func=cmd_controller)
+
+    p = sub.add_parser("sweep", help="A-D over a range of one scenario value")
+    _add_scenario_args(p)
+    _add_bus_args(p)
+    p.add_argument("--param", required=True, metavar="KEY", help="e.g. ground.mu_s")
+    p.add_argument("--values", required=True, nargs="+", metavar="V",
+                   help="values in TOML syntax, e.g. 0.5 0.7 0.9 or [0.9,0.1,0.9,0.9]")
+    p.add_argument("--controllers", default="ABCD", help="letters to run (default ABCD)")
+    p.add_argument("--direct", action="store_true", help="direct loop, no bus")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("openloop", help="constant voltages, no controller")
     _add_scenario_args(p)

@@ -1,0 +1,145 @@
+"""Parameter sweeps: the quality indexes of A-D as one scenario value changes.
+
+The paper compares the controllers at one operating point; a sweep shows
+whether the ranking holds, e.g. over ground friction, turn radius or speed.
+Every value is validated before anything runs, so a bad value costs nothing.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bench.metrics import INDEX_KEYS, INDEX_UNITS
+from bench.outputs import write_json
+from bench.scenario import Scenario, ScenarioError, load_scenario, parse_override
+from bench.table import LABELS
+
+Runner = Callable[[Scenario, str], dict[str, Any]]
+"""Runs one controller on one scenario and returns its quality indexes."""
+
+
+@dataclass
+class Sweep:
+    """The sweep's definition and, once run, its results."""
+
+    param: str
+    values: list[Any]
+    controllers: str
+    scenarios: list[Scenario]
+    results: dict[tuple[int, str], dict[str, Any]] = field(default_factory=dict)
+
+    def label(self, i: int) -> str:
+        return _label(self.values[i])
+
+
+def _label(value: Any) -> str:
+    if isinstance(value, list):
+        return "[" + ",".join(_label(v) for v in value) + "]"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def plan(param: str, raw_values: Sequence[str], controllers: str,
+         scenario_file: str | None, overrides: Sequence[str]) -> Sweep:
+    """Parse and validate every value of ``param`` (ScenarioError names the bad one)."""
+    if not raw_values:
+        raise ScenarioError("a sweep needs at least one value")
+    if not controllers or any(c not in "ABCD" for c in controllers):
+        raise ScenarioError(f"--controllers {controllers!r}: use letters from ABCD")
+    values, scenarios = [], []
+    for text in raw_values:
+        _, value = parse_override(f"{param}={text}")
+        scenarios.append(load_scenario(scenario_file, [*overrides, f"{param}={text}"]))
+        values.append(value)
+    return Sweep(param, values, controllers, scenarios)
+
+
+def run(sweep: Sweep, runner: Runner, progress: Callable[[int, int], None] | None = None
+        ) -> Sweep:
+    """Run every controller at every value; a failed run is recorded with its reason."""
+    total = len(sweep.values) * len(sweep.controllers)
+    done = 0
+    for i, sc in enumerate(sweep.scenarios):
+        for c in sweep.controllers:
+            try:
+                sweep.results[(i, c)] = runner(sc, c)
+            except (ValueError, RuntimeError) as exc:  # e.g. an infeasible manoeuvre
+                sweep.results[(i, c)] = {"error": str(exc)}
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    return sweep
+
+
+def write(sweep: Sweep, out: Path) -> dict[str, Path]:
+    """sweep.csv (one row per value and controller), sweep.json and sweep.png."""
+    csv_path = out / "sweep.csv"
+    with open(csv_path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([sweep.param, "controller", *INDEX_KEYS, "error"])
+        for (i, c), m in sorted(sweep.results.items()):
+            w.writerow([sweep.label(i), c, *[repr(float(m[k])) if k in m else "" for k in
+                                             INDEX_KEYS], m.get("error", "")])
+    data = {"param": sweep.param, "values": sweep.values, "controllers": sweep.controllers,
+            "results": {f"{sweep.label(i)}/{c}": {k: m.get(k) for k in (*INDEX_KEYS, "error")
+                                                   if k in m}
+                        for (i, c), m in sorted(sweep.results.items())}}
+    write_json(out / "sweep.json", data)
+    return {"csv": csv_path, "json": out / "sweep.json", "png": plot(sweep, out / "sweep.png")}
+
+
+def plot(sweep: Sweep, path: Path) -> Path:
+    """Every index against the swept value, one line per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bench.plots import controller_color
+
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in sweep.values)
+    n = len(sweep.values)
+    order = sorted(range(n), key=lambda i: float(sweep.values[i])) if numeric else list(range(n))
+    xs = [float(sweep.values[i]) for i in order] if numeric else list(range(n))
+    fig, axes = plt.subplots(3, 4, figsize=(15, 9.5), dpi=110)
+    for ax, key in zip(axes.flat, INDEX_KEYS, strict=False):
+        for c in sweep.controllers:
+            ys = [float(sweep.results.get((i, c), {}).get(key, math.nan)) for i in order]
+            ax.plot(xs, ys, marker="o", color=controller_color(c), label=f"controller {c}")
+        ax.set_title(f"{LABELS[key]} ({INDEX_UNITS[key]})")
+        ax.set_xlabel(sweep.param)
+        if not numeric:
+            ax.set_xticks(xs, [sweep.label(i) for i in range(len(xs))], rotation=30,
+                          fontsize=7)
+        ax.grid(alpha=0.3)
+    legend_ax = axes.flat[len(INDEX_KEYS)]
+    legend_ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    legend_ax.legend(handles, labels, loc="center")
+    fig.suptitle(f"Quality indexes against {sweep.param}")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+SUMMARY_KEYS = ("e_p_max", "e_Omega_max", "e_omega_max", "e_v_max", "E")
+
+
+def format_summary(sweep: Sweep, keys: Sequence[str] = SUMMARY_KEYS) -> str:
+    """One line per value and controller with the headline indexes."""
+    head = [sweep.param, "ctrl", *[f"{LABELS[k]} ({INDEX_UNITS[k]})" for k in keys]]
+    rows = [head]
+    for (i, c), m in sorted(sweep.results.items()):
+        if "error" in m:
+            rows.append([sweep.label(i), c, f"failed: {m['error']}"] + [""] * (len(keys) - 1))
+        else:
+            rows.append([sweep.label(i), c, *[f"{float(m[k]):.4g}" for k in keys]])
+    widths = [max(len(r[j]) for r in rows) for j in range(len(head))]
+    return "\n".join("  ".join(cell.rjust(w) if j > 1 else cell.ljust(w)
+                                for j, (cell, w) in enumerate(zip(r, widths, strict=True)))
+                      for r in rows)

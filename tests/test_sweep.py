@@ -1,0 +1,54 @@
+"""skidbench sweep: A-D over the values of one scenario key."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from bench import sweep as sw
+from bench.cli import main
+from bench.metrics import INDEX_KEYS
+from bench.scenario import ScenarioError
+
+SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
+         "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+
+
+def test_sweep_writes_csv_json_and_figure(tmp_path, capsys) -> None:
+    assert main(["sweep", "--param", "motion.v_d", "--values", "0.3", "0.6",
+                 "--controllers", "AB", "--direct", "--estimator", "ideal", "--quiet",
+                 "--out", str(tmp_path), *SHORT]) == 0
+    with open(tmp_path / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["motion.v_d"], r["controller"]) for r in rows] == [
+        ("0.3", "A"), ("0.3", "B"), ("0.6", "A"), ("0.6", "B")]
+    assert set(INDEX_KEYS) <= set(rows[0])
+    # faster driving needs more power: a sweep that did not change the value would fail here
+    p = {(r["motion.v_d"], r["controller"]): float(r["P_avg"]) for r in rows}
+    assert p[("0.6", "A")] > p[("0.3", "A")]
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    assert data["values"] == [0.3, 0.6] and "0.6/B" in data["results"]
+    assert (tmp_path / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "e_p,max" in capsys.readouterr().out
+
+
+def test_every_value_is_validated_before_running() -> None:
+    with pytest.raises(ScenarioError, match=r"robot\.mass"):
+        sw.plan("robot.mass", ["50", "-1"], "AB", None, [])
+    with pytest.raises(ScenarioError, match="unknown key"):
+        sw.plan("robot.colour", ["1"], "A", None, [])
+    with pytest.raises(ScenarioError, match="controllers"):
+        sw.plan("robot.mass", ["50"], "AZ", None, [])
+
+
+def test_an_infeasible_value_is_reported_not_fatal(tmp_path, capsys) -> None:
+    code = main(["sweep", "--param", "motion.L1", "--values", "0.8", "0.1", "--controllers", "A",
+                 "--direct", "--estimator", "ideal", "--quiet", "--out", str(tmp_path),
+                 *SHORT])
+    assert code == 1
+    assert "run failed" in capsys.readouterr().err
+    with open(tmp_path / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows[0]["error"] == "" and "L1" in rows[1]["error"]
