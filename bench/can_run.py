@@ -28,7 +28,7 @@ from bench.robot import EmulatedRobot, RobotNode, RobotOptions
 from bench.scenario import Scenario
 from bench.simulate import run_steps
 from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
-from controllers.candump import TraceWriter
+from controllers.candump import SIM_EPOCH, TraceWriter
 from controllers.canio import CanPort
 from controllers.estimator import Estimator, IdealEstimator
 from controllers.node import CONTROL_LOG_COLUMNS, ControllerNode, NodeConfig, Outcome
@@ -188,7 +188,9 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str = "virtual",
     wall0 = time.perf_counter()
     plant_log = Recorder(["sync", *PLANT_COLUMNS])
     control_log = Recorder(CONTROL_LOG_COLUMNS)
-    trace = TraceWriter(trace_path, trace_channel) if trace_path is not None else None
+    epoch = SIM_EPOCH if mode == "lockstep" else 0
+    trace = (TraceWriter(trace_path, trace_channel, epoch) if trace_path is not None
+             else None)
     box: dict[str, Any] = {}
     try:
         outcome, stats = asyncio.run(_run_pair(

@@ -214,14 +214,15 @@ def cmd_controller(args: argparse.Namespace) -> int:
 
     from bench.can_run import bus_metrics, serve_controller
     from bench.estimation import estimator_metrics
-    from controllers.candump import TraceWriter
+    from controllers.candump import SIM_EPOCH, TraceWriter
     from controllers.node import CONTROL_LOG_COLUMNS
 
     sc = _scenario(args)
     letter = _check_controller(args.controller)
     codec = _codec(args)
     out = out_dir(args.out) if args.out else None
-    trace = TraceWriter(out / "trace.log", args.trace_channel) if out else None
+    epoch = SIM_EPOCH if args.mode == "lockstep" else 0
+    trace = TraceWriter(out / "trace.log", args.trace_channel, epoch) if out else None
     log = Recorder(CONTROL_LOG_COLUMNS)
     try:
         outcome = asyncio.run(serve_controller(sc, letter, args.bus, args.channel, args.mode,

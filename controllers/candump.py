@@ -13,18 +13,19 @@ import os
 from pathlib import Path
 from typing import TextIO
 
-
-def format_line(timestamp: float, channel: str, arbitration_id: int, data: bytes) -> str:
-    """One candump -L line for a standard (11-bit) data frame."""
-    return f"({timestamp:.6f}) {channel} {arbitration_id:03X}#{data.hex().upper()}\n"
+SIM_EPOCH = 1_700_000_000
+"""Seconds added to simulated (lockstep) time in a trace: candump timestamps are epoch
+times, and tools such as log2asc treat a 0 s timestamp as 'not started yet'."""
 
 
 class TraceWriter:
     """Appends frames to a candump -L file; ``flush()`` makes them durable."""
 
-    def __init__(self, path: str | Path, channel: str = "can0") -> None:
+    def __init__(self, path: str | Path, channel: str = "can0", epoch: int = 0) -> None:
+        """``epoch``: whole seconds added to every timestamp (SIM_EPOCH for simulated time)."""
         self.path = Path(path)
         self.channel = channel
+        self._epoch_us = int(epoch) * 1_000_000
         self._fh: TextIO | None = open(self.path, "w", buffering=1 << 16)  # noqa: SIM115
         self.frames = 0
         self._last_ts = 0.0
@@ -39,7 +40,8 @@ class TraceWriter:
         prefix = self._prefix.get(arbitration_id)
         if prefix is None:  # ") can0 181#", cached per ID: the hot path of every frame
             prefix = self._prefix[arbitration_id] = f") {self.channel} {arbitration_id:03X}#"
-        self._fh.write(f"({ts:.6f}{prefix}{data.hex().upper()}\n")
+        us = round(ts * 1e6) + self._epoch_us  # integer microseconds: exact digits
+        self._fh.write(f"({us // 1_000_000}.{us % 1_000_000:06d}{prefix}{data.hex().upper()}\n")
         self.frames += 1
 
     def flush(self) -> None:

@@ -18,6 +18,7 @@ from bench.metrics import INDEX_KEYS
 from bench.robot import RobotOptions
 from bench.scenario import load_scenario
 from bench.simulate import run_direct
+from controllers.candump import SIM_EPOCH
 
 SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
          "motion.settle_time=0.2"]
@@ -70,7 +71,8 @@ def test_trace_is_complete_readable_and_decodes(short_scenario, tmp_path) -> Non
         assert required in names
     stamps = [m.timestamp for m in msgs]
     assert stamps == sorted(stamps)  # simulated time, monotonic
-    assert stamps[-1] == pytest.approx(res.outcome.cycles * 0.005, abs=0.2)
+    assert stamps[0] == pytest.approx(SIM_EPOCH)  # simulated time from a fixed epoch
+    assert stamps[-1] - SIM_EPOCH == pytest.approx(res.outcome.cycles * 0.005, abs=0.2)
     # the safe stop is on the trace: zero voltage, disable, NMT pre-operational
     tail = [codec.decode(m.arbitration_id, bytes(m.data)) for m in msgs[-30:]]
     assert ("NMT", {"NMT_Command": 0x80, "NMT_Node": 0}) in tail
@@ -207,7 +209,13 @@ def test_can_utils_read_the_trace(short_scenario, tmp_path) -> None:
     assert out.returncode == 0, out.stderr
     asc = (tmp_path / "t.asc").read_text()
     assert asc.count("\n") > len(path.read_text().splitlines()) * 0.9
-    assert " 181 " in asc.replace("181x", "181 ").replace("  ", " ") or "181" in asc
+    # every TPDO1 of drive 1 is there, with its data bytes and a timestamp that advances
+    rows = [line.split() for line in asc.splitlines() if " 181 " in line]
+    tpdo = [line for line in path.read_text().splitlines() if " 181#" in line]
+    assert len(rows) == len(tpdo) > 100
+    assert "".join(rows[-1][6:]) == tpdo[-1].split("#")[1]
+    stamps = [float(r[0]) for r in rows]
+    assert stamps == sorted(stamps) and stamps[100] > 0.4  # 5 ms per SYNC, from zero
 
 
 def test_cantools_decode_reads_the_trace(short_scenario, tmp_path) -> None:

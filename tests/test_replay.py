@@ -151,7 +151,9 @@ def test_replay_report_of_a_clean_trace(clean, lines, run) -> None:
     assert info["skipped_reasons"] == {} and info["unknown_ids"] == {}
     assert info["missing"] == [] and info["notes"] == []
     assert info["cycles"] == len(run[0].control_log)
-    assert info["Ts_trace"] == pytest.approx(0.005)
+    # candump stamps are epoch times with 1 us digits; as doubles near 1.7e9 s they
+    # carry 0.24 us steps, so the SYNC spacing is exact to the trace's resolution only
+    assert info["Ts_trace"] == pytest.approx(0.005, abs=1e-6)
     saved = json.loads((out / "metrics.json").read_text())
     assert set(INDEX_KEYS) | {"per_wheel", "bus", "replay"} <= set(saved)
     assert saved["e_p_max"] == pytest.approx(m["e_p_max"])
