@@ -109,7 +109,7 @@ def timing_summary(outcome: Outcome, Ts: float) -> dict[str, Any]:
     period_dev = [p - Ts for p in tm.sync_period]
     return {"sync_jitter_s": stats(tm.sync_jitter), "sync_period_s": stats(period_dev),
             "missed_cycles": tm.missed_cycles, "late_frames": tm.late_frames,
-            "missing_frames": tm.missing_frames, "held_values": tm.held_values}
+            "missing_frames": tm.missing_frames, "held_values": tm.missing_frames}
 
 
 async def _run_pair(scenario: Scenario, letter: str, interface: str, channel: str | None,

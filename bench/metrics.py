@@ -22,8 +22,6 @@ INDEX_UNITS = {"e_omega_max": "rad/s", "eps_omega": "rad", "e_v_max": "m/s", "ep
                "e_Omega_max": "rad/s", "eps_Omega": "rad", "e_p_max": "m", "eps_p": "m s",
                "P_max": "W", "E": "J", "P_avg": "W"}
 
-LOWER_IS_BETTER = dict.fromkeys(INDEX_KEYS, True)
-
 
 def _integral(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.trapezoid(y, t, axis=0)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -385,11 +385,6 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] | None = 
             else:
                 raw[key] = value
     return from_dict(apply_overrides(raw, overrides or []))
-
-
-def with_ground(sc: Scenario, **changes: Any) -> Scenario:
-    """A copy of ``sc`` with some ground fields changed (tests, sweeps)."""
-    return replace(sc, ground=replace(sc.ground, **changes))
 
 
 def parameter_table() -> str:

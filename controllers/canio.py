@@ -25,11 +25,6 @@ from dbc import Codec
 BITRATE = 1_000_000
 
 
-def frame_time(dlc: int, bitrate: int = BITRATE) -> float:
-    """Worst-case time on the wire of a standard frame (55 + 10 DLC bits), seconds."""
-    return (55 + 10 * dlc) / bitrate
-
-
 @dataclass
 class PortStats:
     """Counters a run reports."""

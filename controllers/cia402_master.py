@@ -27,8 +27,6 @@ CW_FAULT_RESET = 0x0080
 NMT_START = 0x01
 NMT_PRE_OPERATIONAL = 0x80
 
-NMT_STATE_NAMES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
-
 
 def drive_state(statusword: int) -> str:
     """Name of the CiA 402 state a statusword reports ('unknown' if none matches)."""

@@ -102,8 +102,7 @@ class Timing:
     sync_period: list[float] = field(default_factory=list)  # between SYNCs
     missed_cycles: int = 0
     late_frames: int = 0
-    missing_frames: int = 0
-    held_values: int = 0
+    missing_frames: int = 0  # each one's last value was held
 
 
 @dataclass
@@ -268,7 +267,6 @@ class ControllerNode:
         missing = wanted - self._seen
         if missing:
             self.outcome.timing.missing_frames += len(missing)
-            self.outcome.timing.held_values += len(missing)
         for n in self.drives:
             silent = self._names[n][0] not in self._seen
             self._silent[n] = self._silent[n] + 1 if silent else 0
