@@ -227,3 +227,25 @@ def test_cantools_decode_reads_the_trace(short_scenario, tmp_path) -> None:
     assert out.returncode == 0, out.stderr
     assert "TPDO1_1(" in out.stdout and "Statusword:" in out.stdout
     assert "Unknown frame" not in out.stdout
+
+
+def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenario) -> None:
+    """A drive PDO still queued when the next SYNC is due arrived late: counted, value used."""
+    from bench.can_run import make_controller
+    from controllers.canio import CanPort
+
+    codec = dbc.default_codec()
+    ctrl_bus, drive_bus = open_bus("virtual", "late-test"), open_bus("virtual", "late-test")
+    try:
+        node = make_controller(short_scenario, "A", CanPort(ctrl_bus, codec, simulated=False),
+                               "realtime", None, None)
+        drive = CanPort(drive_bus, codec, simulated=False)
+        drive.send("TPDO1_2", {"Statusword": 0x237, "VelocityActual": 600.0,
+                               "CurrentActual": 1500})
+        drive.send("IMU_GYRO", {"GyroX": 0.0, "GyroY": 0.0, "GyroZ": 0.1})  # not a drive PDO
+        node._drain_late()
+        assert node.outcome.timing.late_frames == 1
+        assert node.drives[2].current == pytest.approx(1.5)  # the late value is still used
+    finally:
+        ctrl_bus.shutdown()
+        drive_bus.shutdown()
