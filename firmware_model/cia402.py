@@ -198,10 +198,22 @@ class ControlwordResult:
     """A fault reset happened (Fault → Switch on disabled): clear the errors."""
 
 
-@functools.lru_cache(maxsize=256)
-def _unchanged(cmd: Cia402Command, state: Cia402State, valid: bool) -> ControlwordResult:
-    """The result of a controlword that leaves the state as it is (immutable: shared)."""
-    return ControlwordResult(cmd, state, state, valid)
+@functools.lru_cache(maxsize=4096)
+def _outcome(prev: Cia402State, cw: int, last_bit7: int) -> ControlwordResult:
+    """What controlword ``cw`` does in state ``prev`` after one with bit 7 ``last_bit7``.
+
+    Pure, so computed once per case (a controller repeats its controlword every cycle);
+    the results are immutable and shared.
+    """
+    cmd = command_from_controlword(cw)
+    rising = bool(cw & FAULT_RESET_BIT) and not last_bit7
+    if cmd is Cia402Command.FAULT_RESET and prev is Cia402State.FAULT and rising:
+        return ControlwordResult(cmd, prev, Cia402State.SWITCH_ON_DISABLED, True,  # 15
+                                 fault_reset=True)
+    nxt = _TRANSITIONS.get((prev, cmd))
+    if nxt is not None:
+        return ControlwordResult(cmd, prev, nxt, True)
+    return ControlwordResult(cmd, prev, prev, cmd in _HOLDS[prev])
 
 
 class Cia402:
@@ -275,19 +287,11 @@ class Cia402:
     def apply_controlword(self, cw: int) -> ControlwordResult:
         """Decode a controlword and run its transition (see module docstring)."""
         cw = int(cw) & 0xFFFF
-        rising = bool(cw & FAULT_RESET_BIT) and not self._last_cw & FAULT_RESET_BIT
+        res = _outcome(self._state, cw, self._last_cw & FAULT_RESET_BIT)
         self._last_cw = cw
-        cmd = command_from_controlword(cw)
-        prev = self._state
-        if cmd is Cia402Command.FAULT_RESET and prev is Cia402State.FAULT and rising:
-            self._state = Cia402State.SWITCH_ON_DISABLED  # transition 15
+        self._state = res.state
+        if res.fault_reset:
             self.fault_code = None
-            return ControlwordResult(cmd, prev, self._state, True, fault_reset=True)
-        nxt = _TRANSITIONS.get((prev, cmd))
-        if nxt is not None:
-            self._state = nxt
-            return ControlwordResult(cmd, prev, nxt, True)
-        valid = cmd in _HOLDS[prev]
-        if not valid:
+        elif not res.valid:
             self.invalid_controlwords += 1
-        return _unchanged(cmd, prev, valid)
+        return res

@@ -97,7 +97,7 @@ SOURCES: dict[tuple[int, int], str] = {
     CURRENT_ACTUAL: "current_actual", CURRENT_32: "current_actual",
     CURRENT_AVERAGED: "current_averaged", VOLTAGE_APPLIED: "voltage_applied",
     # live: the drive's state when asked
-    STATUSWORD: "_cia.statusword", CONTROLWORD: "_controlword", ERROR_CODE: "error_code",
+    STATUSWORD: "_statusword", CONTROLWORD: "_controlword", ERROR_CODE: "error_code",
     ERROR_REGISTER: "error_register_value", MODES_DISPLAY: "mode_of_operation",
 }
 """The drive attribute each readable process object is (SDO reads, TPDO packing)."""
@@ -206,6 +206,9 @@ class DriveDevice:
         self.RPDO_TIMEOUT = choice(self._emcy, "ErrorCode", "RPDO_Timeout")
         self.OVERTEMPERATURE = choice(self._emcy, "ErrorCode", "Excess_Temperature")
         self._inc_per_rad = cfg.gear_ratio * cfg.encoder_increments / _TWO_PI
+        self._increments = cfg.encoder_increments
+        self._U_max = cfg.U_max
+        self._trip = cfg.overcurrent_trip
 
         self._nmt = NmtSlave(n)
         self._cia = Cia402()
@@ -249,6 +252,20 @@ class DriveDevice:
         self._currents: deque[int] = deque(maxlen=CURRENT_AVERAGE_SAMPLES)
         self.dictionary.reset(COMMUNICATION_AREA[1] + 1, 0xFFFF)
         self._mode = self.dictionary.get(*MODES_OF_OPERATION)
+        self._state_changed()
+
+    def _state_changed(self) -> None:
+        """Cache what every frame and SYNC asks of the NMT and CiA 402 states.
+
+        Called after each change of either state machine (boot, NMT, controlword,
+        fault, reset), so the per-cycle checks read plain attributes;
+        ``tests/test_drive_device.py`` holds the cache equal to the states.
+        """
+        nmt = self._nmt.state
+        self._running = nmt is not NmtState.INITIALISING
+        self._operational = nmt is NmtState.OPERATIONAL
+        self._enabled = self._operational and self._cia.operation_enabled
+        self._statusword = self._cia.statusword
 
     def _reset_communication(self, t: float) -> None:
         """Power-on values of the communication objects, heartbeat producer and consumer."""
@@ -337,15 +354,15 @@ class DriveDevice:
     @property
     def enabled(self) -> bool:
         """NMT Operational and CiA 402 Operation enabled: voltage may be applied."""
-        return self._nmt.operational and self._cia.operation_enabled
+        return self._enabled
 
     @property
     def voltage_demand(self) -> float:
         """Voltage the power stage applies now (V), clamped to ±U_max; 0 unless enabled."""
-        if not self.enabled:
+        if not self._enabled:
             return 0.0
-        u = self.cfg.U_max
-        return min(max(self._latched, -u), u)
+        u, v = self._U_max, self._latched  # min(max(v, -u), u), NaN kept, without two calls
+        return -u if v < -u else u if v > u else v
 
     # ---------------------------------------------------------------- frames
 
@@ -367,14 +384,15 @@ class DriveDevice:
         if code in self._active_errors:
             return []
         self._active_errors[code] = None
-        self._cia.fault(code)
+        if self._cia.fault(code):
+            self._state_changed()
         self._pending = 0.0
         self._latched = 0.0
         return self._send_emcy(code)
 
     def _settle(self) -> None:
         """Keep the invariant: no latched command unless enabled."""
-        if not self.enabled:
+        if not self._enabled:
             self._latched = 0.0
             self._rpdo_ok_t = None
 
@@ -472,6 +490,7 @@ class DriveDevice:
         self._reset_application()
         self._reset_communication(t)
         self._nmt.boot()
+        self._state_changed()
         return [Frame(self._heartbeat, {"NMT_State": int(NmtState.INITIALISING)})]
 
     def on_frame(self, name: str, signals: Any, t: float) -> list[Frame]:
@@ -481,10 +500,10 @@ class DriveDevice:
         unpacks it with its own mapping). SDO requests go to ``on_sdo``; SYNC is not
         handled here: the adapter calls ``on_sync`` with the plant's samples.
         """
-        if self._nmt.state is NmtState.INITIALISING:
+        if not self._running:
             return []
         if name == self._rpdo1:  # the frame of every cycle first
-            return self._on_rpdo(signals)
+            return self.on_rpdo(signals)
         if name == dbc.NMT:
             return self._on_nmt(int(signals["NMT_Command"]), int(signals["NMT_Node"]), t)
         if name == self._controller_heartbeat:
@@ -502,6 +521,7 @@ class DriveDevice:
             self._pending = 0.0
         if res.reset_application:
             self._reset_application()
+        self._state_changed()
         if res.boot_up:
             self._reset_communication(t)
             self._new_rpdo = False
@@ -510,10 +530,14 @@ class DriveDevice:
         self._settle()
         return []
 
-    def _on_rpdo(self, data: bytes) -> list[Frame]:
+    def on_rpdo(self, data: bytes) -> list[Frame]:
+        """Own RPDO1's data bytes (what ``on_frame`` does with it; an adapter may call this
+        directly): unpacked by the mapping in force, its controlword applied at once,
+        its voltage command held for the next SYNC."""
         decode = self._rpdo_decode
-        if not self._nmt.pdo_allowed or decode is None:  # not Operational, or RPDO invalid
-            self.rpdo_ignored += 1
+        if not self._operational or decode is None:  # not Operational, or RPDO invalid
+            if self._running:  # before boot a drive does not even count it
+                self.rpdo_ignored += 1
             return []
         try:
             values = decode(data)
@@ -527,13 +551,16 @@ class DriveDevice:
             self._pending = voltage
         cw = values.get(_CONTROLWORD_KEY)
         out = self._apply_controlword(int(cw)) if cw is not None else []
-        self._settle()
+        if not self._enabled:
+            self._settle()
         return out
 
     def _apply_controlword(self, cw: int) -> list[Frame]:
         """A controlword (RPDO or SDO) on the CiA 402 state machine; EMCY on a fault reset."""
         self._controlword = cw
         res = self._cia.apply_controlword(cw)
+        if res.state is not res.previous:
+            self._state_changed()
         if res.fault_reset:
             self._active_errors.clear()
             return self._send_emcy(self.ERROR_RESET)
@@ -541,7 +568,7 @@ class DriveDevice:
 
     def on_sync(
         self, t: float, wheel_angle: float, current: float, applied_voltage: float
-    ) -> list[Frame]:
+    ) -> list[Frame | RawFrame]:
         """SYNC k at time t: latch the command, sample, check errors, send TPDOs.
 
         wheel_angle: wheel angle (rad) at t; current: motor current (A) at t;
@@ -549,10 +576,17 @@ class DriveDevice:
         Returns EMCY (if an error trips) before TPDO1 and TPDO2 (if Operational),
         which report the state after the checks.
         """
-        if self._nmt.state is NmtState.INITIALISING:
-            return []
+        out: list[Frame | RawFrame] = []
+        self.on_sync_into(out, t, wheel_angle, current, applied_voltage)
+        return out
+
+    def on_sync_into(self, out: list[Frame | RawFrame], t: float, wheel_angle: float,
+                     current: float, applied_voltage: float) -> None:
+        """``on_sync``, appending its frames to ``out`` (an adapter collecting a SYNC's burst)."""
+        if not self._running:
+            return
         # Synchronous RPDO: the command received before this SYNC acts from now on.
-        enabled = self.enabled
+        enabled = self._enabled
         self._latched = self._pending if enabled else 0.0
 
         # Encoder (motor shaft increments), velocity from the position difference.
@@ -561,7 +595,7 @@ class DriveDevice:
         if prev is None:
             vel = 0.0
         elif t > prev[0]:
-            vel = (pos - prev[1]) / self.cfg.encoder_increments * 60.0 / (t - prev[0])
+            vel = (pos - prev[1]) / self._increments * 60.0 / (t - prev[0])
         else:
             vel = self.velocity_actual
         self._prev_sample = (t, pos)
@@ -572,33 +606,31 @@ class DriveDevice:
         self.voltage_applied = float(applied_voltage)
         self._currents.append(ma)
 
-        out: list[Frame | RawFrame] = []
-        if abs(current) > self.cfg.overcurrent_trip:
+        if abs(current) > self._trip:
             out += self._raise_error(self.OVERCURRENT)
-            enabled = self.enabled
+            enabled = self._enabled
         if enabled:
             limit = self._rpdo_timeout
             if self._new_rpdo or self._rpdo_ok_t is None:
                 self._rpdo_ok_t = t
             elif limit and t - self._rpdo_ok_t >= limit - _T_EPS:
                 out += self._raise_error(self.RPDO_TIMEOUT)
-                enabled = self.enabled
+                enabled = self._enabled
         self._new_rpdo = False
         if not enabled:  # enabled: nothing to settle
             self._settle()
 
         self._syncs += 1
-        if self._nmt.pdo_allowed and self._tpdos:  # packed from the mapping, as it is now
+        if self._operational and self._tpdos:  # packed from the mapping, as it is now
             syncs = self._syncs
             for name, encode, every, fetch in self._tpdos:
                 if every == 1 or syncs % every == 0:  # values in mapping order
                     out.append(_new_raw_frame(RawFrame, (name, encode(fetch(self)))))
-        return out
 
     def raise_error(self, code: int) -> list[Frame]:
         """An error found outside the drive's own checks (its thermal protection, a fault
         injected on the bench): Fault, zero voltage at once, EMCY once per active code."""
-        if self._nmt.state is NmtState.INITIALISING:
+        if not self._running:
             return []
         return self._raise_error(code)
 
@@ -609,26 +641,30 @@ class DriveDevice:
         controller dies; the emulated robot's wall-clock watchdog calls this
         instead (EMCY 0x8130, zero voltage, Fault), once until the next heartbeat.
         """
-        if self._nmt.state is NmtState.INITIALISING or self._hb_lost:
+        if not self._running or self._hb_lost:
             return []
         self._hb_lost = True
         return self._raise_error(self.HEARTBEAT_LOST)
 
     def tick(self, t: float) -> list[Frame | RawFrame]:
         """Time-driven duties at t: consumer heartbeat check, heartbeat producer, SDO timeout."""
-        if self._nmt.state is NmtState.INITIALISING:
-            return []
         out: list[Frame | RawFrame] = []
+        self.tick_into(out, t)
+        return out
+
+    def tick_into(self, out: list[Frame | RawFrame], t: float) -> None:
+        """``tick``, appending its frames to ``out``."""
+        if not self._running:
+            return
         timeout = self._hb_timeout
         if timeout and self._hb_seen and not self._hb_lost and t - self._hb_last > timeout:
             self._hb_lost = True
             out += self._raise_error(self.HEARTBEAT_LOST)
         if self.dictionary.transfer_open:  # an SDO transfer may time out
             out += self.dictionary.tick(t)
-        period = self._hb_period
-        if period and self._nmt.heartbeat_allowed and t >= self._next_heartbeat - _T_EPS:
+        period = self._hb_period  # the heartbeat: in every state but Initialising
+        if t >= self._next_heartbeat - _T_EPS and period:
             out.append(self._heartbeat_frame())
             self._next_heartbeat += period
             if self._next_heartbeat <= t + _T_EPS:  # fell behind: resynchronise
                 self._next_heartbeat = t + period
-        return out

@@ -604,3 +604,60 @@ def test_every_frame_of_a_session_encodes_with_the_dbc() -> None:
     for f in frames:
         assert isinstance(f, Frame) and f.timestamp is None  # the port gives the time
         CODEC.db.get_message_by_name(f.name).encode(f.signals, strict=True)
+
+
+# ------------------------------------------------------ cached state
+
+
+def assert_state_cache(d: DriveDevice) -> None:
+    """The flags the per-cycle paths read equal what the two state machines say."""
+    nmt_state, cia = d._nmt.state, d._cia.state
+    assert d.nmt_state is nmt_state and d.cia402_state is cia
+    assert d._running is (nmt_state is not NmtState.INITIALISING)
+    assert d._operational is (nmt_state is NmtState.OPERATIONAL)
+    assert d.enabled is (nmt_state is NmtState.OPERATIONAL
+                         and cia is Cia402State.OPERATION_ENABLED)
+    assert d._statusword == d._cia.statusword
+    assert state_from_statusword(d.statusword) is cia
+    if not d.enabled:
+        assert d.voltage_demand == 0.0
+
+
+def sdo_controlword(d: DriveDevice, cw: int, t: float) -> list:
+    """An expedited SDO download of 0x6040 (2 bytes)."""
+    return d.on_sdo(bytes([0x2B, 0x40, 0x60, 0x00, cw & 0xFF, cw >> 8, 0, 0]), t)
+
+
+def test_cached_state_follows_every_change() -> None:
+    """Random sessions (NMT, RPDO and SDO controlwords, faults, SYNC, tick): the cached
+    NMT/CiA 402 flags never drift from the state machines."""
+    import random
+
+    rng = random.Random(7)
+    d = make(overcurrent_trip=12.0, rpdo_timeout=0.02, controller_heartbeat_timeout=0.03)
+    assert_state_cache(d)
+    cws = [*CW.values(), 0x00, 0x02, 0x86, 0x8F, 0xFFFF]
+    t = 0.0
+    for _ in range(3000):
+        t += 0.001
+        op = rng.randrange(12)
+        if op == 0:
+            d.boot(t)
+        elif op == 1:
+            nmt(d, rng.choice([START, STOP, PRE_OP, RESET_NODE, RESET_COMM, 0x33]),
+                rng.choice([0, NODE, NODE + 1]), t)
+        elif op in (2, 3, 4):
+            rpdo(d, rng.choice(cws), rng.uniform(-30, 30), t)
+        elif op == 5:
+            sdo_controlword(d, rng.choice(cws), t)
+        elif op in (6, 7):
+            d.on_sync(t, 0.1 * t, rng.choice([0.0, 3.0, 15.0, -13.0]), d.voltage_demand)
+        elif op == 8:
+            d.tick(t)
+        elif op == 9:
+            d.on_frame(HB_CTRL, {"NMT_State": 5}, t)
+        elif op == 10:
+            d.controller_lost()
+        else:
+            d.raise_error(d.OVERTEMPERATURE)
+        assert_state_cache(d)
