@@ -28,15 +28,17 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Protocol
 
 import can
+import numpy as np
 
 import dbc
+from bench.plant.observe import N_OBSERVATION, N_RECORDED
 from bench.plant.plant import Plant
 from bench.scenario import Scenario
 from bench.sensors import make_sensors
-from bench.timeseries import plant_row
 from canbus.frame import Frame, RawFrame
 from canbus.port import CanPort
 from firmware_model.drive import DriveConfig, DriveDevice
@@ -44,6 +46,10 @@ from firmware_model.sensor_nodes import GnssNode, ImuNode, RefPoseNode
 
 RESET_WORLD = 1
 """BENCH_RESET's ResetCommand for resetting the whole emulated world."""
+RECORD_LENGTH = 1 + N_RECORDED
+"""A record row: the SYNC index, then the plant columns (bench.timeseries.PLANT_COLUMNS)."""
+
+_SYNC = dbc.SYNC
 
 
 @dataclass(frozen=True)
@@ -68,8 +74,10 @@ class EmulatedRobot:
 
     def __init__(self, scenario: Scenario, options: RobotOptions | None = None, *,
                  clock: Callable[[], float] | None = None,
-                 record: Callable[[list[float]], None] | None = None,
+                 record: Callable[[np.ndarray], None] | None = None,
                  codec: dbc.Codec | None = None) -> None:
+        """``record``: called at every SYNC with a fresh row (float array of RECORD_LENGTH:
+        the SYNC index, then the plant's PLANT_COLUMNS), e.g. ``Recorder.add``."""
         self.scenario = scenario
         self.options = options or RobotOptions()
         self.codec = codec if codec is not None else dbc.default_codec()
@@ -107,8 +115,31 @@ class EmulatedRobot:
         self._drive_by_rx = {dbc.drive_frame_name("RPDO1", dev.node_id): dev
                              for dev in self.drives}
         self._sdo_by_rx = {dev.sdo_request_name: dev for dev in (*self.drives, *self.sensors)}
+        self._routes = self._make_routes()
+        # SYNC index then the plant's observation: observed in place, a record row is one copy
+        self._row = np.zeros(1 + N_OBSERVATION)
+        self._observation = self._row[1:]
         if self.clock is not None:
             self._clock0 = self.clock()
+
+    def _make_routes(self) -> dict[str, Callable[[Any], list[Frame | RawFrame]]]:
+        """Message name -> what the robot does with its signals; other messages are ignored.
+
+        SYNC is not listed: ``on_frame`` takes it first, as the frame of every cycle.
+        """
+        routes: dict[str, Callable[[Any], list[Frame | RawFrame]]] = {
+            name: dev.on_rpdo for name, dev in self._drive_by_rx.items()}
+        for name, node in self._sdo_by_rx.items():
+            routes[name] = partial(self._on_sdo, node)
+        routes[dbc.NMT] = self._on_nmt
+        routes[self._controller_heartbeat] = self._on_controller_heartbeat
+        routes[dbc.BENCH_RESET] = self._on_bench_reset
+        return routes
+
+    @property
+    def read_messages(self) -> frozenset[str]:
+        """Every message the robot acts on (SYNC included); it ignores the others."""
+        return frozenset((_SYNC, *self._routes))
 
     @property
     def raw_messages(self) -> tuple[str, ...]:
@@ -181,57 +212,61 @@ class EmulatedRobot:
 
         ``signals``: DBC-decoded values, or the data bytes of ``raw_messages``.
         """
-        if name == dbc.SYNC:
+        if name == _SYNC:
             return self._on_sync()
+        route = self._routes.get(name)
+        if route is None:
+            return []
         if self.clock is None:
-            return self._dispatch(name, signals)
+            return route(signals)
         before = self._demands()
-        out = self._dispatch(name, signals)
+        out = route(signals)
         if self._demands() != before:  # applied voltages change now: physics up to here
             self._advance(before)
         return out
 
-    def _dispatch(self, name: str, signals: Any) -> list[Frame | RawFrame]:
-        dev = self._drive_by_rx.get(name)
-        if dev is not None:
-            return dev.on_frame(name, signals, self.now())
-        if name == dbc.NMT:
-            t = self.now()
-            out: list[Frame | RawFrame] = []
-            cmd, node = int(signals["NMT_Command"]), int(signals["NMT_Node"])
-            for dev in self.drives:
-                out += dev.on_frame(name, signals, t)
-            for s in self.sensors:
-                out += s.on_nmt(cmd, node, t)
-            return out
-        if name == self._controller_heartbeat:
-            t = self.now()
-            out = []
-            for dev in self.drives:
-                out += dev.on_frame(name, signals, t)
-            return out
-        if name == dbc.BENCH_RESET and int(signals["ResetCommand"]) == RESET_WORLD:
+    def _on_nmt(self, signals: Any) -> list[Frame | RawFrame]:
+        t = self.now()
+        out: list[Frame | RawFrame] = []
+        cmd, node = int(signals["NMT_Command"]), int(signals["NMT_Node"])
+        for dev in self.drives:
+            out += dev.on_frame(dbc.NMT, signals, t)
+        for s in self.sensors:
+            out += s.on_nmt(cmd, node, t)
+        return out
+
+    def _on_controller_heartbeat(self, signals: Any) -> list[Frame | RawFrame]:
+        t = self.now()
+        out: list[Frame | RawFrame] = []
+        for dev in self.drives:
+            out += dev.on_frame(self._controller_heartbeat, signals, t)
+        return out
+
+    def _on_bench_reset(self, signals: Any) -> list[Frame | RawFrame]:
+        if int(signals["ResetCommand"]) == RESET_WORLD:
             return self.reset_world()
-        node = self._sdo_by_rx.get(name)
-        if node is not None:
-            return node.on_sdo(signals, self.now())  # type: ignore[arg-type]
         return []
 
+    def _on_sdo(self, node: Any, data: bytes) -> list[Frame | RawFrame]:
+        return node.on_sdo(data, self.now())  # type: ignore[no-any-return]
+
     def _on_sync(self) -> list[Frame | RawFrame]:
-        t_target = self.syncs * self.Ts if self.clock is None else self.now()
+        """SYNC: the plant to this instant, every device samples and answers (one burst)."""
+        plant, lockstep = self.plant, self.clock is None
+        t_target = self.syncs * self.Ts if lockstep else self.now()
         self.syncs += 1
-        dt = t_target - self.plant.t
+        dt = t_target - plant.t
         if dt > 0:
-            self.plant.step(self._demands(), dt)
-        t = self.plant.t if self.clock is None else t_target
-        s = self.plant.snapshot()
+            plant.step(self._demands(), dt)
+        t = plant.t if lockstep else t_target
+        s = plant.snapshot(self._observation)
         out: list[Frame | RawFrame] = []
         theta, current, faults = s.theta, s.current, self.faults
         if faults is not None:  # what the drives' sensors read; the plant's next interval
             theta, current = faults.at_sync(self, t, s)
-        for j, dev in enumerate(self.drives):
-            out += dev.on_sync(t, theta[j], current[j], s.u[j])
-            out += dev.tick(t)
+        for dev, angle, amps, volts in zip(self.drives, theta, current, s.u, strict=True):
+            dev.on_sync_into(out, t, angle, amps, volts)
+            dev.tick_into(out, t)
         accel, gyro, fix = self.sensor_models.measure(s)
         if faults is not None:
             accel, gyro, fix = faults.sensed(t, accel, gyro, fix)
@@ -241,9 +276,11 @@ class EmulatedRobot:
         if self.ref is not None:
             out += self.ref.on_sync(s.X, s.Y, s.psi, s.vx, s.vy, s.Omega)
         for sensor in self.sensors:
-            out += sensor.tick(t)
+            sensor.tick_into(out, t)
         if self.record is not None:
-            self.record([self.syncs - 1, *plant_row(s)])
+            row = self._row
+            row[0] = self.syncs - 1
+            self.record(row[:RECORD_LENGTH].copy())
         out.sort(key=self._sort_key)  # simultaneous frames leave in ID order
         return out
 
@@ -274,17 +311,25 @@ class RobotNode:
     of a controller that stopped producing SYNC. In real time ``tick`` runs at
     least every control period: physics, heartbeats and heartbeat consumers on
     the robot's own clock.
+
+    The port hands over undecoded what the devices unpack themselves
+    (``EmulatedRobot.raw_messages``) and the controller's messages the robot
+    ignores (``ignored``: CTRL_DESIRED, CTRL_ESTIMATE): nobody reads their signals.
     """
 
     def __init__(self, robot: EmulatedRobot, port: CanPort) -> None:
         self.robot = robot
         self.port = port
-        port.deliver_raw(robot.raw_messages)
+        messages = port.codec.db.messages
+        own = {m.name for m in messages if set(m.senders or ()) - {"CONTROLLER"}}
+        self.ignored = frozenset(m.name for m in messages
+                                 if m.name not in robot.read_messages and m.name not in own)
+        """The controller's messages the robot does not act on (delivered undecoded)."""
+        port.deliver_raw((*robot.raw_messages, *self.ignored))
         self.running = True
         self.watchdog_trips = 0
         self.send_errors = 0  # frame batches the bus refused (bus-off)
-        port.claim(m.name for m in port.codec.db.messages
-                   if set(m.senders or ()) - {"CONTROLLER"})
+        port.claim(own)
 
     async def run(self) -> None:
         """Boot, then answer frames until ``stop()`` (or the task is cancelled)."""
@@ -294,7 +339,8 @@ class RobotNode:
         send(robot.boot())
         realtime = robot.clock is not None
         wait = min(0.01, robot.Ts) if realtime else 0.05
-        watchdog = robot.options.watchdog
+        watchdog = 0.0 if realtime else robot.options.watchdog  # lockstep only
+        on_frame = robot.on_frame
         last_sync = time.monotonic()
         while self.running:
             f = port.recv_nowait()  # answer everything queued before yielding
@@ -310,9 +356,12 @@ class RobotNode:
                 f = await port.recv(wait)
                 if f is None:
                     continue
-            if f.name == dbc.SYNC:
+            name = f.name
+            if watchdog and name == _SYNC:
                 last_sync = time.monotonic()
-            send(robot.on_frame(f.name, f.signals))
+            out = on_frame(name, f.signals)
+            if out:  # most frames (RPDOs, ignored ones) answer nothing
+                send(out)
 
     def _send(self, frames: list[Frame | RawFrame]) -> None:
         """Send frames; a bus that refuses (bus-off) loses them: counted, the robot goes on."""

@@ -90,17 +90,19 @@ class SensorNode:
 
     def tick(self, t: float) -> list[Frame | RawFrame]:
         """Heartbeat when due; the SDO timeout of a segmented transfer left open."""
-        if self.dictionary.transfer_open and self.nmt.sdo_allowed:
-            return [*self.dictionary.tick(t), *self._beat(t)]
-        return self._beat(t)
+        out: list[Frame | RawFrame] = []
+        self.tick_into(out, t)
+        return out
 
-    def _beat(self, t: float) -> list[Frame | RawFrame]:
+    def tick_into(self, out: list[Frame | RawFrame], t: float) -> None:
+        """``tick``, appending its frames to ``out`` (an adapter collecting a SYNC's burst)."""
+        if self.dictionary.transfer_open and self.nmt.sdo_allowed:
+            out += self.dictionary.tick(t)
         if (t >= self._next_heartbeat - 1e-9 and self.heartbeat_period  # the rare case first
                 and self.nmt.heartbeat_allowed):
             self._next_heartbeat = max(self._next_heartbeat + self.heartbeat_period,
                                        t + 1e-9)
-            return [Frame(self._heartbeat, {"NMT_State": int(self.nmt.state)})]
-        return []
+            out.append(Frame(self._heartbeat, {"NMT_State": int(self.nmt.state)}))
 
 
 class ImuNode(SensorNode):

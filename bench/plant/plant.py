@@ -219,9 +219,9 @@ class Plant:
                      np.asarray(rho, dtype=np.float64), self.t, out, self.a_C, False)
         return out
 
-    def snapshot(self) -> PlantSnapshot:
-        """The full true state now, as a record."""
-        return PlantSnapshot.from_observation(self.observe().tolist())
+    def snapshot(self, out: np.ndarray | None = None) -> PlantSnapshot:
+        """The full true state now, as a record (``out``: the observation buffer to fill)."""
+        return PlantSnapshot.from_observation(self.observe(out).tolist())
 
     # energy bookkeeping -------------------------------------------------------------
     def _stored(self, y: list[float]) -> dict[str, float]:
