@@ -64,50 +64,34 @@ class NmtResult:
 
 
 class NmtSlave:
-    """NMT slave of one node: state, node filtering and allowed services."""
+    """NMT slave of one node: state, node filtering and allowed services.
+
+    The services the state allows are plain attributes, set on every state change
+    (devices ask them for every frame): ``operational`` and ``pdo_allowed`` (in
+    Operational), ``sdo_allowed``, ``sync_allowed`` and ``emcy_allowed`` (in
+    Pre-operational and Operational), ``heartbeat_allowed`` (all but Initialising).
+    """
 
     def __init__(self, node_id: int) -> None:
         """Start in Initialising; ``boot()`` completes the power-on initialisation."""
         if not 1 <= node_id <= 127:
             raise ValueError(f"CANopen node id must be 1..127, got {node_id}")
         self.node_id = node_id
-        self._state = NmtState.INITIALISING
         self.boot_count = 0
+        self._enter(NmtState.INITIALISING)
+
+    def _enter(self, state: NmtState) -> None:
+        """Change state, and with it the allowed-service attributes (see the class doc)."""
+        self._state = state
+        talking = state is NmtState.PRE_OPERATIONAL or state is NmtState.OPERATIONAL
+        self.operational = self.pdo_allowed = state is NmtState.OPERATIONAL
+        self.sdo_allowed = self.sync_allowed = self.emcy_allowed = talking
+        self.heartbeat_allowed = state is not NmtState.INITIALISING
 
     @property
     def state(self) -> NmtState:
         """Current NMT state."""
         return self._state
-
-    @property
-    def operational(self) -> bool:
-        """In Operational."""
-        return self._state is NmtState.OPERATIONAL
-
-    @property
-    def pdo_allowed(self) -> bool:
-        """PDOs are sent and received only in Operational."""
-        return self._state is NmtState.OPERATIONAL
-
-    @property
-    def sdo_allowed(self) -> bool:
-        """SDO in Pre-operational and Operational."""
-        return self._state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
-
-    @property
-    def sync_allowed(self) -> bool:
-        """SYNC is processed in Pre-operational and Operational."""
-        return self._state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
-
-    @property
-    def emcy_allowed(self) -> bool:
-        """EMCY in Pre-operational and Operational (not Stopped, not Initialising)."""
-        return self._state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
-
-    @property
-    def heartbeat_allowed(self) -> bool:
-        """Heartbeat in every state but Initialising (it has the boot-up message instead)."""
-        return self._state is not NmtState.INITIALISING
 
     def addressed(self, node: int) -> bool:
         """Whether an NMT frame for ``node`` (0 = all) is for this node."""
@@ -115,7 +99,7 @@ class NmtSlave:
 
     def boot(self) -> None:
         """Power-on: (re-)initialise and enter Pre-operational; the caller sends boot-up."""
-        self._state = NmtState.PRE_OPERATIONAL
+        self._enter(NmtState.PRE_OPERATIONAL)
         self.boot_count += 1
 
     def handle(self, command: int, node: int) -> NmtResult:
@@ -135,11 +119,11 @@ class NmtSlave:
         except ValueError:
             return NmtResult(False, prev, prev)
         if cmd is NmtCommand.START:
-            self._state = NmtState.OPERATIONAL
+            self._enter(NmtState.OPERATIONAL)
         elif cmd is NmtCommand.STOP:
-            self._state = NmtState.STOPPED
+            self._enter(NmtState.STOPPED)
         elif cmd is NmtCommand.ENTER_PRE_OPERATIONAL:
-            self._state = NmtState.PRE_OPERATIONAL
+            self._enter(NmtState.PRE_OPERATIONAL)
         else:
             self.boot()
             return NmtResult(

@@ -27,6 +27,16 @@ DEVICE_NAMES = {dbc.IMU_NODE: "skidbench IMU", dbc.GNSS_NODE: "skidbench GNSS re
 PRODUCT_CODE_BASE = 0x10
 """0x1018:2 of a sensor node: 0x10 + its node id - 10 (IMU 0x10, GNSS 0x11, pose 0x12)."""
 
+_new_tuple = tuple.__new__
+_IMU_ACCEL, _IMU_GYRO = dbc.IMU_ACCEL, dbc.IMU_GYRO
+_GNSS_VELOCITY, _GNSS_POSITION = dbc.GNSS_VELOCITY, dbc.GNSS_POSITION
+_REF_POSE, _REF_VELOCITY = dbc.REF_POSE, dbc.REF_VELOCITY
+
+
+def _frame(name: str, signals: dict[str, float]) -> Frame:
+    """``Frame(name, signals)`` without the NamedTuple's Python-level ``__new__``."""
+    return _new_tuple(Frame, (name, signals, None, None))
+
 
 def wrap_angle(a: float) -> float:
     """Angle in [-pi, pi) (the reference pose frame carries a wrapped heading)."""
@@ -115,9 +125,8 @@ class ImuNode(SensorNode):
         """Frames for one sample (specific force m/s^2, rates rad/s, sensor axes)."""
         if not self.nmt.pdo_allowed:
             return []
-        return [Frame(dbc.IMU_ACCEL, {"AccelX": accel[0], "AccelY": accel[1],
-                                      "AccelZ": accel[2]}),
-                Frame(dbc.IMU_GYRO, {"GyroX": gyro[0], "GyroY": gyro[1], "GyroZ": gyro[2]})]
+        return [_frame(_IMU_ACCEL, {"AccelX": accel[0], "AccelY": accel[1], "AccelZ": accel[2]}),
+                _frame(_IMU_GYRO, {"GyroX": gyro[0], "GyroY": gyro[1], "GyroZ": gyro[2]})]
 
 
 class GnssNode(SensorNode):
@@ -131,10 +140,10 @@ class GnssNode(SensorNode):
         if fix is None or not self.nmt.pdo_allowed:
             return []
         status = 2 if fix.fix else 0
-        return [Frame(dbc.GNSS_VELOCITY, {"VelX": fix.vel_x, "VelY": fix.vel_y, "VelZ": 0.0,
-                                          "FixStatus": status}),
-                Frame(dbc.GNSS_POSITION, {"PosX": fix.pos_x, "PosY": fix.pos_y,
-                                          "FixStatus": status})]
+        return [_frame(_GNSS_VELOCITY, {"VelX": fix.vel_x, "VelY": fix.vel_y, "VelZ": 0.0,
+                                        "FixStatus": status}),
+                _frame(_GNSS_POSITION, {"PosX": fix.pos_x, "PosY": fix.pos_y,
+                                        "FixStatus": status})]
 
 
 class RefPoseNode(SensorNode):
@@ -147,5 +156,5 @@ class RefPoseNode(SensorNode):
                 Omega: float) -> list[Frame]:
         if not self.nmt.pdo_allowed:
             return []
-        return [Frame(dbc.REF_POSE, {"RefX": X, "RefY": Y, "RefPsi": wrap_angle(psi)}),
-                Frame(dbc.REF_VELOCITY, {"RefVx": vx, "RefVy": vy, "RefOmega": Omega})]
+        return [_frame(_REF_POSE, {"RefX": X, "RefY": Y, "RefPsi": wrap_angle(psi)}),
+                _frame(_REF_VELOCITY, {"RefVx": vx, "RefVy": vy, "RefOmega": Omega})]
