@@ -36,6 +36,9 @@ def plant_row(s: PlantSnapshot) -> list[float]:
             *s.Fx, *s.Fy, *s.sx, *s.lam, *s.alpha, *s.torque, *s.power, *s.energy, s.ax, s.ay]
 
 
+_SEQUENCES = (list, tuple, np.ndarray)
+
+
 class Recorder:
     """Rows of named columns in a float64 array that grows as rows are added.
 
@@ -57,13 +60,15 @@ class Recorder:
             self._data = grown
 
     def add(self, row: Iterable[float]) -> None:
-        """Append one row (as many values as columns)."""
-        values = row if isinstance(row, list | tuple | np.ndarray) else list(row)
+        """Append one row (as many values as columns; an array row is copied as it is)."""
+        values = row if isinstance(row, _SEQUENCES) else list(row)
         if len(values) != len(self.columns):
             raise ValueError(f"a row needs {len(self.columns)} values, got {len(values)}")
-        self._room(1)
-        self._data[self._n] = values
-        self._n += 1
+        n = self._n
+        if n >= len(self._data):
+            self._room(1)
+        self._data[n] = values
+        self._n = n + 1
 
     def reserve(self, rows: int) -> np.ndarray:
         """Append ``rows`` rows and return them as an array view to fill in place (NaN at first)."""

@@ -223,24 +223,26 @@ class Imu:
         self.samples += 1
         if self.ideal:
             return f_true, w_true
-        n = self._next_noise()
-        accel = _sensed(f_true, self._accel_gain, self._accel_bias, self._accel_sigma,
-                        n[0:3], self.cfg.accel_lsb)
-        gyro = _sensed(w_true, self._gyro_gain, self._gyro_bias, self._gyro_sigma, n[3:6],
-                       self.cfg.gyro_lsb)
-        self._accel_bias = _walk(self._accel_bias, self._accel_walk, n[6:9])
-        self._gyro_bias = _walk(self._gyro_bias, self._gyro_walk, n[9:12])
+        n = self._noise.pop() if self._noise else self._next_noise()
+        cfg = self.cfg
+        accel = _sensed(f_true, self._accel_gain, self._accel_bias, self._accel_sigma, n, 0,
+                        cfg.accel_lsb)
+        gyro = _sensed(w_true, self._gyro_gain, self._gyro_bias, self._gyro_sigma, n, 3,
+                       cfg.gyro_lsb)
+        self._accel_bias = _walk(self._accel_bias, self._accel_walk, n, 6)
+        self._gyro_bias = _walk(self._gyro_bias, self._gyro_walk, n, 9)
         return accel, gyro
 
 
 def _sensed(true: Vec3, gain: tuple[float, ...], bias: Vec3, sigma: float,
-            noise: list[float], lsb: float) -> Vec3:
-    """(1 + k) y + b + sigma w per axis, quantised to the LSB."""
-    return (quantise(gain[0] * true[0] + bias[0] + sigma * noise[0], lsb),
-            quantise(gain[1] * true[1] + bias[1] + sigma * noise[1], lsb),
-            quantise(gain[2] * true[2] + bias[2] + sigma * noise[2], lsb))
+            noise: list[float], i: int, lsb: float) -> Vec3:
+    """(1 + k) y + b + sigma w per axis (w: ``noise[i:i + 3]``), quantised to the LSB."""
+    return (quantise(gain[0] * true[0] + bias[0] + sigma * noise[i], lsb),
+            quantise(gain[1] * true[1] + bias[1] + sigma * noise[i + 1], lsb),
+            quantise(gain[2] * true[2] + bias[2] + sigma * noise[i + 2], lsb))
 
 
-def _walk(bias: Vec3, step: float, noise: list[float]) -> Vec3:
-    """One random-walk step of the three biases."""
-    return (bias[0] + step * noise[0], bias[1] + step * noise[1], bias[2] + step * noise[2])
+def _walk(bias: Vec3, step: float, noise: list[float], i: int) -> Vec3:
+    """One random-walk step of the three biases (steps: ``noise[i:i + 3]``)."""
+    return (bias[0] + step * noise[i], bias[1] + step * noise[i + 1],
+            bias[2] + step * noise[i + 2])

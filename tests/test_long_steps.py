@@ -70,3 +70,21 @@ def test_long_step_while_driving_equals_short_steps(scenario) -> None:
         assert value == pytest.approx(ref[key], abs=1e-6 * ledger["electric_in"]), key
     s = plant.snapshot()
     assert 0.5 < s.vx < 2.0 and 0.0 < s.Omega < 2.0  # a drive, not a blow-up
+
+
+def test_the_plant_takes_substep_count_for_every_step(scenario) -> None:
+    """Plant.step's short cut for steps of about one period agrees with substep_count."""
+    import random
+
+    plant = Plant(scenario)
+    Ts, n = plant.Ts, plant.substeps
+    rng = random.Random(3)
+    steps = [Ts, Ts * (1 + 1e-12), Ts * (1 - 1e-12), Ts * (1 + 1e-9), Ts * (1 + 2e-9), 1e-7,
+             plant._nominal_up_to, math.nextafter(plant._nominal_up_to, 1.0)]
+    steps += [Ts * rng.uniform(0.0, 3.0) for _ in range(2000)]
+    steps += [Ts * (1 + rng.uniform(-1e-8, 1e-8)) for _ in range(2000)]
+    steps += [k * Ts - (k - 1) * Ts for k in range(1, 3000)]  # SYNC k - the plant's sum
+    for dt in steps:
+        if dt > 0:
+            assert plant.substeps_for(dt) == substep_count(dt, Ts, n), dt
+    assert plant._nominal_up_to > Ts  # the round-off of a sum of periods is covered

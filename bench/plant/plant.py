@@ -138,6 +138,7 @@ class Plant:
         self._P = self.p.packed
         self.substeps = scenario.sim.substeps
         self.Ts = scenario.control.Ts
+        self._nominal_up_to = self._nominal_bound()
         self.t = 0.0
         self._y = np.zeros(N_STATE)
         self.y = y0 if y0 is not None else initial_state()
@@ -186,11 +187,27 @@ class Plant:
         loads_into(self._P, self.a_C, self._Fz, self._rho)
         return self._Fz, self._rho
 
+    def _nominal_bound(self) -> float:
+        """A step up to this long takes the nominal ``substeps`` (a period and its round-off).
+
+        :func:`substep_count` never decreases with ``dt`` (each of its float operations is
+        monotonic), so one check at the bound covers every shorter step.
+        """
+        bound = self.Ts * (1.0 + 0.5 * SUBSTEP_TOLERANCE)
+        return bound if substep_count(bound, self.Ts, self.substeps) == self.substeps else self.Ts
+
+    def substeps_for(self, dt: float) -> int:
+        """The sub-steps ``step`` takes for ``dt`` (> 0): :func:`substep_count`, short-cut for
+        the steps of about one period (every SYNC's)."""
+        if dt <= self._nominal_up_to:
+            return self.substeps
+        return substep_count(dt, self.Ts, self.substeps)
+
     def step(self, u_cmd: Sequence[float], dt: float) -> None:
         """Advance by ``dt`` with the commanded voltages held (supply and current limited)."""
         if dt <= 0.0:
             return
-        n = self.substeps if dt == self.Ts else substep_count(dt, self.Ts, self.substeps)
+        n = self.substeps_for(dt)
         u = self.u_cmd
         u[:] = u_cmd
         if not self._custom_loads:
