@@ -119,6 +119,7 @@ class EmulatedRobot:
         # SYNC index then the plant's observation: observed in place, a record row is one copy
         self._row = np.zeros(1 + N_OBSERVATION)
         self._observation = self._row[1:]
+        self._record_row = self._row[:RECORD_LENGTH]
         if self.clock is not None:
             self._clock0 = self.clock()
 
@@ -272,15 +273,15 @@ class EmulatedRobot:
             accel, gyro, fix = faults.sensed(t, accel, gyro, fix)
             out += faults.after_sync(self, t, s)
         out += self.imu.on_sync(accel, gyro)
-        out += self.gnss.on_sync(fix)
+        if fix is not None:  # a GNSS fix is due at 10 Hz
+            out += self.gnss.on_sync(fix)
         if self.ref is not None:
             out += self.ref.on_sync(s.X, s.Y, s.psi, s.vx, s.vy, s.Omega)
         for sensor in self.sensors:
             sensor.tick_into(out, t)
         if self.record is not None:
-            row = self._row
-            row[0] = self.syncs - 1
-            self.record(row[:RECORD_LENGTH].copy())
+            self._row[0] = self.syncs - 1
+            self.record(self._record_row.copy())
         out.sort(key=self._sort_key)  # simultaneous frames leave in ID order
         return out
 
