@@ -43,8 +43,10 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
+from functools import partial
+from operator import attrgetter
 
 import can
 
@@ -116,6 +118,9 @@ CONTROL_LOG_COLUMNS = (
 _EVERY_CYCLE = frozenset({IMU_ACCEL, IMU_GYRO, REF_POSE, REF_VELOCITY})
 """Frames sent every control period: awaited each cycle once they have come."""
 _OMEGA_DESIRED = tuple(f"OmegaDesired{j}" for j in range(1, 5))
+_NAN3 = (math.nan, math.nan, math.nan)
+_OMEGA, _CURRENT, _VOLTAGE = (attrgetter(a) for a in ("omega", "current", "voltage"))
+"""A drive view's measured wheel speed, current and voltage."""
 
 
 class StopRun(Exception):  # noqa: N818 - a request to stop, not an error type
@@ -243,6 +248,8 @@ class ControllerNode:
         self._expected: frozenset[str] = frozenset()
         self._wanted_cache: dict[tuple[tuple[bool, ...], frozenset[str]], frozenset[str]] = {}
         self._silent = dict.fromkeys(cfg.drives, 0)  # consecutive cycles without a drive PDO
+        self._all_live = (True,) * len(cfg.drives)
+        self._live = self._all_live  # per drive: silent last cycle? (``_wanted_now``)
         self._controlling = False  # True once every drive is in Operation enabled
         self.tolerated_emcy: list[str] = []  # EMCYs outside control: start-up (reset), stop
         self.syncs_sent = 0  # SYNC frames actually sent (real time may skip indices)
@@ -267,12 +274,12 @@ class ControllerNode:
         self._names = {n: (drive_frame_name("TPDO1", n), drive_frame_name("TPDO2", n),
                            drive_frame_name("RPDO1", n)) for n in cfg.drives}
         self._drive_pdos = {name for n in cfg.drives for name in self._names[n][:2]}
-        self._by_name: dict[str, tuple[str, int]] = {}
-        for n, (t1, t2, _) in self._names.items():
-            self._by_name[t1] = ("tpdo1", n)
-            self._by_name[t2] = ("tpdo2", n)
-            self._by_name[heartbeat_frame_name(n)] = ("hb", n)
-            self._by_name[emcy_frame_name(n)] = ("emcy", n)
+        self._drive_list = tuple(self.drives.values())  # in cfg.drives order
+        self._rpdo_values = [(n, self._names[n][2], {"Controlword": 0, "VoltageCommand": 0.0})
+                             for n in cfg.drives]
+        self._fault_seen = False  # a TPDO1 reported Fault since the last check
+        self._heartbeat_floor = -math.inf  # at most every drive's last heartbeat
+        self._handlers = self._frame_handlers()
         port.claim_sender("CONTROLLER")
         port.claim([SYNC, NMT, heartbeat_frame_name(CONTROLLER_NODE),
                     *(self._names[n][2] for n in cfg.drives)])
@@ -290,50 +297,75 @@ class ControllerNode:
         return SensorSample(t=t, omega=(0.0, 0.0, 0.0, 0.0))
 
     # frames ----------------------------------------------------------------------
-    def _handle(self, f: Frame) -> None:
-        self._seq += 1
-        kind_node = self._by_name.get(f.name)
-        if kind_node is not None:
-            kind, n = kind_node
+    def _frame_handlers(self) -> dict[str, Callable[[Mapping[str, float]], None]]:
+        """Per message name, what a received frame's signals update (one lookup a frame)."""
+        handlers: dict[str, Callable[[Mapping[str, float]], None]] = {
+            IMU_ACCEL: self._on_accel, IMU_GYRO: self._on_gyro,
+            GNSS_VELOCITY: self._on_gnss_velocity, GNSS_POSITION: self._on_gnss_position,
+            REF_POSE: self._on_ref_pose, REF_VELOCITY: self._on_ref_velocity}
+        for n, (t1, t2, _) in self._names.items():
             d = self.drives[n]
-            s = f.signals
-            if kind == "tpdo1":
-                d.statusword = int(s["Statusword"])
-                d.state = drive_state(d.statusword)
-                d.omega = s["VelocityActual"] * 2 * math.pi / 60.0 / self.cfg.gear_ratio
-                d.current = s["CurrentActual"] / 1000.0
-                d.seen_pdo = True
-                d.status_seq = self._seq
-                d.status_cycle = self.sync_index
-            elif kind == "tpdo2":
-                d.position = s["PositionActual"]
-                d.voltage = s["VoltageApplied"]
-            elif kind == "hb":
-                d.nmt = int(s["NMT_State"])
-                d.last_heartbeat = self.sync_time
-            elif kind == "emcy":
-                code = int(s["ErrorCode"])
-                if code != 0:
-                    if not self._controlling:  # before control: the enable sequence resets it
-                        self.tolerated_emcy.append(self._emcy_text(n, code))
-                        return
-                    self._emcy.setdefault(n, (code, self._seq, self.sync_index))
+            handlers[t1] = partial(self._on_tpdo1, d)
+            handlers[t2] = partial(self._on_tpdo2, d)
+            handlers[heartbeat_frame_name(n)] = partial(self._on_heartbeat, d)
+            handlers[emcy_frame_name(n)] = partial(self._on_emcy, n)
+        return handlers
+
+    def _handle(self, f: Frame) -> None:
+        """Take in what a frame tells (frames of no interest are only counted)."""
+        self._seq += 1
+        on_frame = self._handlers.get(f.name)
+        if on_frame is not None:
+            on_frame(f.signals)
+
+    def _on_tpdo1(self, d: _DriveView, s: Mapping[str, float]) -> None:
+        d.statusword = int(s["Statusword"])
+        d.state = state = drive_state(d.statusword)
+        if state == "Fault":
+            self._fault_seen = True
+        d.omega = s["VelocityActual"] * 2 * math.pi / 60.0 / self.cfg.gear_ratio
+        d.current = s["CurrentActual"] / 1000.0
+        d.seen_pdo = True
+        d.status_seq = self._seq
+        d.status_cycle = self.sync_index
+
+    @staticmethod
+    def _on_tpdo2(d: _DriveView, s: Mapping[str, float]) -> None:
+        d.position = s["PositionActual"]
+        d.voltage = s["VoltageApplied"]
+
+    def _on_heartbeat(self, d: _DriveView, s: Mapping[str, float]) -> None:
+        d.nmt = int(s["NMT_State"])
+        d.last_heartbeat = self.sync_time
+
+    def _on_emcy(self, n: int, s: Mapping[str, float]) -> None:
+        code = int(s["ErrorCode"])
+        if code == 0:
             return
-        s = f.signals
-        if f.name == IMU_ACCEL:
-            self._accel = (s["AccelX"], s["AccelY"], s["AccelZ"])
-        elif f.name == IMU_GYRO:
-            self._gyro = (s["GyroX"], s["GyroY"], s["GyroZ"])
-        elif f.name == GNSS_VELOCITY:
-            self._gnss_vel = (s["VelX"], s["VelY"])
-            self._gnss_fix = int(s["FixStatus"]) != 0
-        elif f.name == GNSS_POSITION:
-            self._gnss_pos = (s["PosX"], s["PosY"])
-            self._gnss_fix = int(s["FixStatus"]) != 0
-        elif f.name == REF_POSE:
-            self._ref_pose = (s["RefX"], s["RefY"], s["RefPsi"])
-        elif f.name == REF_VELOCITY:
-            self._ref_vel = (s["RefVx"], s["RefVy"], s["RefOmega"])
+        if not self._controlling:  # before control: the enable sequence resets it
+            self.tolerated_emcy.append(self._emcy_text(n, code))
+            return
+        self._emcy.setdefault(n, (code, self._seq, self.sync_index))
+
+    def _on_accel(self, s: Mapping[str, float]) -> None:
+        self._accel = (s["AccelX"], s["AccelY"], s["AccelZ"])
+
+    def _on_gyro(self, s: Mapping[str, float]) -> None:
+        self._gyro = (s["GyroX"], s["GyroY"], s["GyroZ"])
+
+    def _on_gnss_velocity(self, s: Mapping[str, float]) -> None:
+        self._gnss_vel = (s["VelX"], s["VelY"])
+        self._gnss_fix = int(s["FixStatus"]) != 0
+
+    def _on_gnss_position(self, s: Mapping[str, float]) -> None:
+        self._gnss_pos = (s["PosX"], s["PosY"])
+        self._gnss_fix = int(s["FixStatus"]) != 0
+
+    def _on_ref_pose(self, s: Mapping[str, float]) -> None:
+        self._ref_pose = (s["RefX"], s["RefY"], s["RefPsi"])
+
+    def _on_ref_velocity(self, s: Mapping[str, float]) -> None:
+        self._ref_vel = (s["RefVx"], s["RefVy"], s["RefOmega"])
 
     def _take(self, f: Frame) -> None:
         """Handle a frame of this cycle."""
@@ -353,8 +385,27 @@ class ControllerNode:
             yield f
 
     def _drain(self) -> None:
-        for f in self._queued():
-            self._take(f)
+        """Take every frame already received (the port counts those on own IDs).
+
+        ``_take`` for each frame of ``_queued``, in one loop: every frame of a
+        lockstep cycle passes here (tests hold the two equal).
+        """
+        port = self.port
+        recv, handlers, seen_add = port.recv_nowait, self._handlers, self._seen.add
+        foreign = port.foreign_total
+        while True:
+            f = recv()
+            if f is None:
+                if port.foreign_total == foreign:
+                    return
+                foreign = port.foreign_total  # a frame on an own ID: the rest still counts
+                continue
+            self._seq += 1
+            name = f.name
+            seen_add(name)
+            on_frame = handlers.get(name)
+            if on_frame is not None:
+                on_frame(f.signals)
 
     @staticmethod
     def _emcy_text(n: int, code: int) -> str:
@@ -425,8 +476,11 @@ class ControllerNode:
         return wanted | self._expected
 
     def _wanted_now(self) -> frozenset[str]:
-        """This cycle's awaited frames (``_wanted``), cached per live drives and expected set."""
-        key = (tuple([c == 0 for c in self._silent.values()]), self._expected)
+        """This cycle's awaited frames (``_wanted``), cached per live drives and expected set.
+
+        ``_live`` is ``_silent`` as live flags, kept by ``_count_cycle``.
+        """
+        key = (self._live, self._expected)
         wanted = self._wanted_cache.get(key)
         if wanted is None:
             wanted = self._wanted_cache[key] = frozenset(self._wanted())
@@ -435,16 +489,44 @@ class ControllerNode:
     async def _collect(self) -> None:
         """Gather this cycle's frames: all due ones, or until the wait ends."""
         wanted = self._wanted_now()
-        now = time.monotonic()
         if self.lockstep:
-            deadline = now + self.cfg.frame_timeout
-        else:  # the compute point; a loop that came late still gives the frames a chance
-            Ts = self.cfg.Ts
-            deadline = self._sync_deadline + self.cfg.collect_fraction * Ts
-            deadline = max(deadline, min(now + MIN_COLLECT * Ts,
-                                         self._sync_deadline + (1 - SEND_MARGIN) * Ts))
-            if deadline <= now:  # came after that too: a node held with it still answers
-                deadline = now + MIN_COLLECT * Ts
+            await self._collect_lockstep(wanted)
+        else:
+            await self._collect_realtime(wanted)
+        self._check_foreign(starting=not self._controlling)
+        self._count_cycle()
+
+    async def _collect_lockstep(self, wanted: frozenset[str]) -> None:
+        """Wait for a frame, then take everything queued, until all wanted are in.
+
+        The other node answers a SYNC in one go: after the first frame the rest of
+        the answer is taken in one pass (as the frame-by-frame wait and a drain did).
+        """
+        deadline = time.monotonic() + self.cfg.frame_timeout
+        seen, port = self._seen, self.port
+        while not wanted <= seen:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            f = await port.recv(remaining)  # at once when a frame is queued already
+            if f is None:  # the wait ended, or a frame on an own ID came
+                break
+            self._take(f)
+            foreign = port.foreign_total
+            self._drain()
+            if port.foreign_total != foreign or wanted <= seen:  # act on an own ID at once
+                return
+        self._drain()
+
+    async def _collect_realtime(self, wanted: frozenset[str]) -> None:
+        """Take frames until all due ones are in or the compute point has come."""
+        now = time.monotonic()
+        Ts = self.cfg.Ts  # the compute point; a loop that came late still gives frames a chance
+        deadline = self._sync_deadline + self.cfg.collect_fraction * Ts
+        deadline = max(deadline, min(now + MIN_COLLECT * Ts,
+                                     self._sync_deadline + (1 - SEND_MARGIN) * Ts))
+        if deadline <= now:  # came after that too: a node held with it still answers
+            deadline = now + MIN_COLLECT * Ts
         seen, port = self._seen, self.port
         while not wanted <= seen:
             if time.monotonic() >= deadline:
@@ -456,24 +538,35 @@ class ControllerNode:
             if f is None:  # the wait ended, or a frame on an own ID came: act on it now
                 break
             self._take(f)
-        if self.lockstep or not wanted <= seen:
-            # real time: what came while the loop was held came at once (a node sends its
-            # answer in one go); all of it is in when the cycle computes, not just the first
+        if not wanted <= seen:
+            # what came while the loop was held came at once (a node sends its answer in
+            # one go); all of it is in when the cycle computes, not just the first
             self._drain()
-        self._check_foreign(starting=not self._controlling)
-        missing = self._drive_pdos - self._seen
+
+    def _count_cycle(self) -> None:
+        """After collecting: missing drive PDOs, silence counters, the frames expected next."""
+        seen = self._seen
         self._missing = set()
-        if self._controlling:
-            timing = self.outcome.timing
-            timing.drive_pdos_due += len(self._drive_pdos)
-            timing.missing_frames += len(missing)
-            self._missing = missing
-        for n in self.drives:
-            t1, t2, _ = self._names[n]
-            silent = t1 not in self._seen and t2 not in self._seen
-            self._silent[n] = self._silent[n] + 1 if silent else 0
+        if self._drive_pdos <= seen:  # every drive answered: the normal case
+            if self._controlling:
+                self.outcome.timing.drive_pdos_due += len(self._drive_pdos)
+            if any(self._silent.values()):
+                self._silent.update(dict.fromkeys(self._silent, 0))
+                self._live = self._all_live
+        else:
+            missing = self._drive_pdos - seen
+            if self._controlling:
+                timing = self.outcome.timing
+                timing.drive_pdos_due += len(self._drive_pdos)
+                timing.missing_frames += len(missing)
+                self._missing = missing
+            for n in self.drives:
+                t1, t2, _ = self._names[n]
+                silent = t1 not in seen and t2 not in seen
+                self._silent[n] = self._silent[n] + 1 if silent else 0
+            self._live = tuple([c == 0 for c in self._silent.values()])
         # frames that come every cycle are expected from now on (learned, 5 ms frames)
-        self._expected = frozenset(self._seen & _EVERY_CYCLE)
+        self._expected = _EVERY_CYCLE if seen >= _EVERY_CYCLE else frozenset(seen & _EVERY_CYCLE)
 
     def _begin_cycle(self, t_sync: float) -> None:
         """Real time: frames queued when SYNC k is handled: cycle k-1's late ones, or k's."""
@@ -512,9 +605,15 @@ class ControllerNode:
             self._next_heartbeat = t + self.cfg.heartbeat_period
 
     def _send_rpdos(self, controlwords: dict[int, int], volts: dict[int, float]) -> None:
-        for n in self.drives:
-            self.port.send(self._names[n][2], {"Controlword": controlwords[n],
-                                               "VoltageCommand": volts.get(n, 0.0)})
+        """Every drive's RPDO1: its controlword and voltage (0 V where ``volts`` has none).
+
+        One values mapping per drive, refilled each time: the port encodes it at once.
+        """
+        send = self.port.send
+        for n, name, values in self._rpdo_values:
+            values["Controlword"] = controlwords[n]
+            values["VoltageCommand"] = volts.get(n, 0.0)
+            send(name, values)
 
     # the real-time SYNC thread -----------------------------------------------------
     def _thread_sync(self, k: int) -> float:
@@ -712,19 +811,34 @@ class ControllerNode:
             self._send_rpdos(cws, {})
 
     def _check_heartbeats(self) -> None:
+        """A drive without a heartbeat for ``drive_heartbeat_timeout`` ends the run.
+
+        ``_heartbeat_floor`` is at most every drive's last heartbeat (each only moves
+        on), so a cycle within the timeout of it needs no look at each drive.
+        """
         t = self.sync_time
+        if t - self._heartbeat_floor <= self.cfg.drive_heartbeat_timeout:
+            return
         for n, d in self.drives.items():
             if d.last_heartbeat == -math.inf:
                 d.last_heartbeat = t  # start the watch at the first control cycle
             elif t - d.last_heartbeat > self.cfg.drive_heartbeat_timeout:
                 raise StopRun(f"drive {n} heartbeat lost (none for "
                               f"{t - d.last_heartbeat:.3f} s)")
+        self._heartbeat_floor = min(d.last_heartbeat for d in self.drives.values())
+
+    def _check_fault(self) -> None:
+        """A drive in Fault ends the run (looked at when a TPDO1 reported Fault)."""
+        for n, d in self.drives.items():
+            if d.state == "Fault":
+                raise StopRun(f"drive {n} is in Fault")
+        self._fault_seen = False
 
     def _check_silence(self) -> list[int]:
         """Drives that sent nothing this cycle (0 V for them); the plant lost: stop."""
+        if not any(self._silent.values()):
+            return []
         silent = [n for n, c in self._silent.items() if c]
-        if not silent:
-            return silent
         limit = self.cfg.silent_limit
         gone = [n for n in silent if self._silent[n] >= limit]
         if gone:
@@ -749,11 +863,12 @@ class ControllerNode:
                 "that offset; against the emulated robot --reset-world starts from the origin")
 
     def _sample_now(self, t: float) -> SensorSample:
-        sample = SensorSample(
-            t=t, omega=tuple([self.drives[n].omega for n in self.cfg.drives]),  # type: ignore[arg-type]
-            reference_velocity=self._ref_vel if self.cfg.use_reference_velocity else None,
-            reference_pose=self._ref_pose, imu_accel=self._accel, imu_gyro=self._gyro,
-            gnss_velocity=self._gnss_vel, gnss_position=self._gnss_pos, gnss_fix=self._gnss_fix)
+        """This cycle's measurements; the sensor frames are used once (None until new ones)."""
+        sample = SensorSample(  # positional, in field order: t, omega, reference velocity, ...
+            t, tuple(map(_OMEGA, self._drive_list)),  # type: ignore[arg-type]
+            self._ref_vel if self.cfg.use_reference_velocity else None,
+            self._ref_pose, self._accel, self._gyro, self._gnss_vel, self._gnss_pos,
+            self._gnss_fix)
         self._accel = self._gyro = None
         self._gnss_vel = self._gnss_pos = None
         self._gnss_fix = None
@@ -762,14 +877,12 @@ class ControllerNode:
     def _log(self, k: int, t: float, d, out: ControlOutput, est: PlatformEstimate) -> None:
         if self.record is None:
             return
-        ref_p = self._ref_pose or (math.nan,) * 3
-        ref_v = self._ref_vel or (math.nan,) * 3
-        dv = list(self.drives.values())
+        dv = self._drive_list
         self.record([self.syncs_sent - 1, t, d.X, d.Y, d.psi, d.v_x, d.Omega, *out.omega_d,
                      *out.error, *out.u, *out.slip_hat, est.v_x, est.v_y, est.Omega,
                      *estimate_sd(est, self.law.geometry), nees3(est, self._ref_vel),
-                     *[x.omega for x in dv],
-                     *[x.current for x in dv], *[x.voltage for x in dv], *ref_p, *ref_v])
+                     *map(_OMEGA, dv), *map(_CURRENT, dv), *map(_VOLTAGE, dv),
+                     *(self._ref_pose or _NAN3), *(self._ref_vel or _NAN3)])
 
     async def _control(self) -> None:
         enabled = dict.fromkeys(self.drives, CW_ENABLE_OPERATION)
@@ -785,9 +898,8 @@ class ControllerNode:
             await self._collect()
             if self._emcy:
                 self._check_emcy()
-            for n, d in self.drives.items():
-                if d.state == "Fault":
-                    raise StopRun(f"drive {n} is in Fault")
+            if self._fault_seen:
+                self._check_fault()
             silent = self._check_silence()
             self._check_heartbeats()
             t = k * self.cfg.Ts
@@ -808,8 +920,9 @@ class ControllerNode:
             self.port.send(CTRL_ESTIMATE, {"EstVx": est.v_x, "EstOmega": est.Omega,
                                            "DesiredVx": des.v_x, "DesiredOmega": des.Omega})
             self._log(k, t, des, out, est)
-            if self.port.trace is not None:
-                self.port.trace.flush()
+            trace = self.port.trace
+            if trace is not None:
+                trace.flush()
             self.outcome.cycles += 1
             if self.on_cycle is not None:
                 self.on_cycle(k, self.n_cycles)
