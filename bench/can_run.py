@@ -69,6 +69,18 @@ def make_controller(scenario: Scenario, letter: str, port: CanPort, mode: str,
                           on_cycle=on_cycle)
 
 
+def _last_rows(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """Per wanted key, the index of the last row of ``keys`` holding it (-1: none)."""
+    if not len(keys):
+        return np.full(len(wanted), -1, dtype=np.int64)
+    order = np.argsort(keys, kind="stable")  # equal keys keep their order: the last is last
+    ordered = keys[order]
+    pos = np.searchsorted(ordered, wanted, side="right") - 1
+    found = pos >= 0
+    found[found] = ordered[pos[found]] == wanted[found]
+    return np.where(found, order[np.maximum(pos, 0)], -1)
+
+
 def merge_truth(plant_log: Recorder, control_log: Recorder) -> Recorder:
     """Join plant truth and controller rows on the SYNC index; trajectory time as t.
 
@@ -76,16 +88,15 @@ def merge_truth(plant_log: Recorder, control_log: Recorder) -> Recorder:
     without plant truth are left out.
     """
     plant, control = plant_log.matrix(), control_log.matrix()
-    last = {int(k): i for i, k in enumerate(plant[:, 0].tolist())}
-    pairs = [(j, last.get(int(k))) for j, k in enumerate(control[:, 0].tolist())]
-    rows_c = [j for j, i in pairs if i is not None]
-    rows_p = [i for _, i in pairs if i is not None]
+    last = _last_rows(plant[:, 0].astype(np.int64), control[:, 0].astype(np.int64))
+    rows_c = np.flatnonzero(last >= 0)
+    rows_p = last[rows_c]
     idx = [CONTROL_LOG_COLUMNS.index(c) for c in CONTROL_COLUMNS]
     n_plant = len(PLANT_COLUMNS)
     merged = np.empty((len(rows_c), n_plant + len(CONTROL_COLUMNS)))
     merged[:, :n_plant] = plant[rows_p, 1:]
     merged[:, 0] = control[rows_c, 1]  # trajectory time
-    merged[:, n_plant:] = control[rows_c][:, idx]
+    merged[:, n_plant:] = control[np.ix_(rows_c, idx)]
     out = Recorder(PLANT_COLUMNS + CONTROL_COLUMNS)
     out.rows = merged
     return out

@@ -289,3 +289,65 @@ def test_real_time_waits_again_for_a_drive_that_missed_a_cycle(short_scenario) -
             assert ({"TPDO1_2", "TPDO2_2"} <= node._wanted()) is waited, mode
     finally:
         bus.shutdown()
+
+
+def test_merge_truth_joins_each_control_row_with_the_last_plant_row_of_its_sync() -> None:
+    """A SYNC the plant recorded twice joins its last row; control rows without truth drop."""
+    from bench.can_run import merge_truth
+    from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
+    from controllers.node import CONTROL_LOG_COLUMNS
+
+    plant = Recorder(["sync", *PLANT_COLUMNS])
+    for k, tag in ((0, 1.0), (1, 2.0), (1, 3.0), (3, 4.0), (2, 5.0)):  # SYNC 1 twice, out of order
+        plant.add([k, *[tag] * len(PLANT_COLUMNS)])
+    control = Recorder(CONTROL_LOG_COLUMNS)
+    for k in (0, 1, 2, 4, 3):  # SYNC 4: no plant row
+        control.add([k, 0.005 * k, *[10.0 * k] * (len(CONTROL_LOG_COLUMNS) - 2)])
+    merged = merge_truth(plant, control).arrays()
+    assert merged["t"].tolist() == [0.0, 0.005, 0.01, 0.015]  # trajectory time, control order
+    assert merged[PLANT_COLUMNS[1]].tolist() == [1.0, 3.0, 5.0, 4.0]  # the last row of SYNC 1
+    assert merged[CONTROL_COLUMNS[0]].tolist() == [0.0, 10.0, 20.0, 30.0]
+    assert len(merge_truth(Recorder(["sync", *PLANT_COLUMNS]), control)) == 0
+
+
+def test_a_drained_queue_is_taken_as_frame_by_frame(short_scenario) -> None:
+    """``_drain`` (the lockstep path of every frame) leaves the node as ``_take`` per frame."""
+    from bench.can_run import make_controller
+    from canbus.port import CanPort
+
+    frames = [("TPDO1_1", {"Statusword": 0x237, "VelocityActual": 600.0, "CurrentActual": 1500}),
+              ("TPDO2_1", {"PositionActual": 1234, "VoltageApplied": 3.5}),
+              ("TPDO1_2", {"Statusword": 0x008, "VelocityActual": -60.0, "CurrentActual": 10}),
+              ("HEARTBEAT_3", {"NMT_State": 5}),
+              ("IMU_GYRO", {"GyroX": 0.0, "GyroY": 0.01, "GyroZ": 0.1}),
+              ("IMU_ACCEL", {"AccelX": 0.2, "AccelY": 0.0, "AccelZ": 9.8}),
+              ("GNSS_VELOCITY", {"VelX": 0.5, "VelY": 0.1, "VelZ": 0.0, "FixStatus": 1}),
+              ("REF_POSE", {"RefX": 1.0, "RefY": 2.0, "RefPsi": 0.3}),
+              ("REF_VELOCITY", {"RefVx": 0.4, "RefVy": 0.0, "RefOmega": 0.2})]
+    states = []
+    for by_frame in (True, False):
+        ctrl_bus = open_bus("virtual", f"drain-{by_frame}")
+        plant_bus = open_bus("virtual", f"drain-{by_frame}")
+        try:
+            node = make_controller(short_scenario, "A", CanPort(ctrl_bus, dbc.default_codec()),
+                                   "lockstep", None, None)
+            node._controlling = True
+            node.sync_index = 7
+            plant = CanPort(plant_bus, dbc.default_codec())
+            for name, values in frames:
+                plant.send(name, values)
+            if by_frame:
+                for f in node._queued():
+                    node._take(f)
+            else:
+                node._drain()
+            sensors = (node._accel, node._gyro, node._gnss_vel, node._gnss_fix, node._ref_pose,
+                       node._ref_vel)
+            states.append((node._seq, set(node._seen), sensors, node._fault_seen,
+                           [vars(d) for d in node.drives.values()]))
+        finally:
+            ctrl_bus.shutdown()
+            plant_bus.shutdown()
+    assert states[0] == states[1]
+    assert states[0][0] == len(frames) and states[0][3]  # drive 2 reported Fault
+    assert states[0][4][0]["status_seq"] == 1 and states[0][4][0]["status_cycle"] == 7
