@@ -61,12 +61,21 @@ class PID:
         self._e_prev: float | None = None
         self.last_unclamped = 0.0
 
-    def propose(self, error: float) -> tuple[float, float]:
-        """(unclamped, clamped) output for this error without changing the state."""
+    def propose(self, error: float) -> tuple[float, float, int]:
+        """(unclamped, clamped, clamp sign) output for this error without changing the state.
+
+        The sign is +1 / -1 when the unclamped output exceeds +out_limit / -out_limit,
+        else 0 (NaN passes through unclamped, as ``clip``).
+        """
         K_P, K_I, K_D = self._k
         de = 0.0 if self._e_prev is None else (error - self._e_prev) / self.Ts
         raw = K_P * error + K_I * self.integral + K_D * de
-        return raw, clip(raw, self.out_limit)
+        limit = self.out_limit
+        if raw > limit:
+            return raw, limit, 1
+        if raw < -limit:
+            return raw, -limit, -1
+        return raw, raw, 0
 
     def commit(self, error: float, *saturation: int) -> None:
         """Advance the state for this error; saturation: signs (+1/-1/0) of active limits.
@@ -83,14 +92,31 @@ class PID:
             self.integral += error * self.Ts
         self._e_prev = error
 
-    def clamp_sign(self, raw: float) -> int:
-        """+1 / -1 when raw exceeds +out_limit / -out_limit, else 0."""
-        return 1 if raw > self.out_limit else (-1 if raw < -self.out_limit else 0)
+    def step_signed(self, error: float) -> tuple[float, int]:
+        """``step`` as (clamped output, clamp sign): propose and commit in one call.
+
+        The per-cycle path of controllers A and B (one call a wheel, no result object);
+        a test holds it equal to ``propose`` then ``commit``.
+        """
+        K_P, K_I, K_D = self._k
+        e_prev = self._e_prev
+        de = 0.0 if e_prev is None else (error - e_prev) / self.Ts
+        raw = K_P * error + K_I * self.integral + K_D * de
+        limit = self.out_limit
+        if raw > limit:
+            out, sign = limit, 1
+        elif raw < -limit:
+            out, sign = -limit, -1
+        else:
+            out, sign = raw, 0
+        self.last_unclamped = raw
+        pushes = K_I * error
+        if not ((sign > 0 and pushes > 0) or (sign < 0 and pushes < 0)):
+            self.integral += error * self.Ts  # not pushing into the clamp (see commit)
+        self._e_prev = error
+        return out, sign
 
     def step(self, error: float) -> PIDResult:
         """Compute the clamped output for this error and advance the state."""
-        raw, out = self.propose(error)
-        self.last_unclamped = raw
-        sat = self.clamp_sign(raw)
-        self.commit(error, sat)
+        out, sat = self.step_signed(error)
         return PIDResult(out, sat != 0)

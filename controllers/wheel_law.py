@@ -70,6 +70,9 @@ class ControlOutput(NamedTuple):
     torque_d: Quad = (math.nan,) * 4  # C/D desired wheel torque (N m); NaN for A/B
 
 
+_new_output = tuple.__new__  # ControlOutput(...) without the NamedTuple's Python-level __new__
+
+
 class WheelController:
     """Controller A, B, C or D for the four wheels."""
 
@@ -151,20 +154,16 @@ class WheelController:
         else:
             u, sat = self._voltage_law(err)
             torque = _NAN
-        return ControlOutput(u=u, omega_d=w_d, error=err, slip_hat=slip, saturated=sat,
-                             torque_d=torque)
+        return _new_output(ControlOutput, (u, w_d, err, slip, sat, torque))
 
     def _voltage_law(self, err: Quad) -> tuple[Quad, Saturated]:
-        """A/B: each wheel's PID gives the voltage directly (what ``PID.step`` does)."""
-        u, sat = [], []
-        for pid, e in zip(self._pids, err, strict=True):
-            raw, out = pid.propose(e)
-            s_out = pid.clamp_sign(raw)
-            pid.last_unclamped = raw
-            pid.commit(e, s_out)
-            u.append(out)
-            sat.append(s_out != 0)
-        return _quad(u), (sat[0], sat[1], sat[2], sat[3])
+        """A/B: each wheel's PID gives the voltage directly (``PID.step``)."""
+        p1, p2, p3, p4 = self._pids
+        u1, s1 = p1.step_signed(err[0])
+        u2, s2 = p2.step_signed(err[1])
+        u3, s3 = p3.step_signed(err[2])
+        u4, s4 = p4.step_signed(err[3])
+        return (u1, u2, u3, u4), (s1 != 0, s2 != 0, s3 != 0, s4 != 0)
 
     def _torque_law(self, err: Quad, omega_meas: Sequence[float]
                     ) -> tuple[Quad, Saturated, Quad]:
@@ -175,12 +174,12 @@ class WheelController:
         """
         u, sat, torque = [], [], []
         for pid, model, e, w in zip(self._pids, self._models, err, omega_meas, strict=True):
-            raw, M_d = pid.propose(e)
-            s_torque = pid.clamp_sign(raw)
-            volts, *_, s_volts = model.solve(M_d, w)
+            raw, M_d, s_torque = pid.propose(e)
+            command = model.solve(M_d, w)
+            s_volts = command[5]
             pid.last_unclamped = raw
             pid.commit(e, s_torque, s_volts)
-            u.append(volts)
+            u.append(command[0])
             sat.append(s_torque != 0 or s_volts != 0)
             torque.append(M_d)
         return _quad(u), (sat[0], sat[1], sat[2], sat[3]), _quad(torque)

@@ -130,6 +130,29 @@ def test_pid_anti_windup_stops_and_recovers() -> None:
     assert free.step(-1.0).output > 400
 
 
+def test_pid_step_signed_equals_propose_then_commit() -> None:
+    """The fused per-cycle step does what propose + commit do, bit for bit (clamps, NaN)."""
+    rng = np.random.default_rng(7)
+    gains = Gains(K_P=3.0, K_I=40.0, K_D=0.02)
+
+    def state(pid: PID) -> list[str]:  # repr: NaN equals NaN, 0.0 differs from -0.0
+        return [repr(x) for x in (pid.integral, pid._e_prev, pid.last_unclamped)]
+
+    for limit in (2.0, math.inf):
+        fused, split = PID(gains, TS, out_limit=limit), PID(gains, TS, out_limit=limit)
+        errors = [*rng.normal(0.0, 0.5, 400), math.nan, 0.1, *rng.normal(0.0, 0.05, 50)]
+        signs = set()
+        for e in errors:
+            raw, out, sign = split.propose(e)
+            split.last_unclamped = raw
+            split.commit(e, sign)
+            got = fused.step_signed(e)
+            assert repr(got) == repr((out, sign))
+            assert state(fused) == state(split)
+            signs.add(sign)
+        assert signs == ({-1, 0, 1} if limit < math.inf else {0})
+
+
 def test_pid_integrates_against_saturation() -> None:
     pid = PID(Gains(K_P=0.0, K_I=100.0), TS, out_limit=1.0)
     pid.integral = 0.05  # output 5 -> saturated high
