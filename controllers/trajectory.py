@@ -54,6 +54,9 @@ class DesiredSample(NamedTuple):
         return 0.0
 
 
+_new_sample = tuple.__new__  # DesiredSample(...) without the NamedTuple's Python-level __new__
+
+
 class DesiredTrajectory:
     """Straight-arc-straight desired motion built from a MotionSpec."""
 
@@ -306,4 +309,4 @@ class DesiredTrajectory:
         vel, acc = self._lin_s(t)
         omega, deps, psi = self._ang_s(t)
         X, Y, psi = self._pose_s(t, psi)
-        return DesiredSample(t, vel, omega, acc, deps, X, Y, psi)
+        return _new_sample(DesiredSample, (t, vel, omega, acc, deps, X, Y, psi))
