@@ -171,13 +171,20 @@ class DesiredTrajectory:
         pts = [0.0, self._t_acc, self._t0, self._t1, self._t2, self._t3, self._t_brake, self._T]
         return np.unique(np.asarray(pts))
 
+    def _speed(self, t: np.ndarray) -> np.ndarray:
+        """Linear velocity; rest before 0 and after T (the first of ``_lin``)."""
+        a, v, T = self._a, self._v_d, self._T
+        tc = np.clip(t, 0.0, T)
+        return np.select([tc < self._t_acc, tc < self._t_brake], [a * tc, np.full_like(tc, v)],
+                         a * (T - tc))
+
     def _lin(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Linear velocity, acceleration and path length; rest before 0 and after T."""
         a, v, T = self._a, self._v_d, self._T
         tc = np.clip(t, 0.0, T)
         c_acc = tc < self._t_acc
         c_cru = tc < self._t_brake
-        vel = np.select([c_acc, c_cru], [a * tc, np.full_like(tc, v)], a * (T - tc))
+        vel = self._speed(t)
         acc = np.select([(t < 0) | (t >= T), c_acc, c_cru], [0.0, a, 0.0], -a) * np.ones_like(tc)
         s = np.select(
             [c_acc, c_cru],
@@ -190,13 +197,19 @@ class DesiredTrajectory:
         """Turning rate, its derivative and the heading (signed)."""
         sg, w, eps = self._sign, self._w, self._eps
         t0, t1, t2, t3 = self._t0, self._t1, self._t2, self._t3
-        phi = self.spec.phi
         conds = [t < t0, t < t1, t < t2, t < t3]
         omega = np.select(conds, [0.0 * t, eps * (t - t0), w + 0.0 * t, eps * (t3 - t)], 0.0)
         deps = np.select(conds, [0.0, eps, 0.0, -eps], 0.0) * np.ones_like(t)
+        return sg * omega, sg * deps, self._heading(t)
+
+    def _heading(self, t: np.ndarray) -> np.ndarray:
+        """The heading (signed; the last of ``_ang``)."""
+        sg, w, eps = self._sign, self._w, self._eps
+        t0, t1, t2, t3 = self._t0, self._t1, self._t2, self._t3
+        phi = self.spec.phi
         psi_up_end = 0.5 * eps * (t1 - t0) ** 2
         psi = np.select(
-            conds,
+            [t < t0, t < t1, t < t2, t < t3],
             [
                 0.0 * t,
                 0.5 * eps * (t - t0) ** 2,
@@ -205,12 +218,12 @@ class DesiredTrajectory:
             ],
             phi,
         )
-        return sg * omega, sg * deps, sg * psi
+        return sg * psi
 
     # ------------------------------------------------------------------ pose
     def _xy_rate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        vel = self._lin(t)[0]
-        psi = self._ang(t)[2]
+        vel = self._speed(t)
+        psi = self._heading(t)
         return vel * np.cos(psi), vel * np.sin(psi)
 
     def _quad(self, ta: np.ndarray, tb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -246,7 +259,7 @@ class DesiredTrajectory:
         k = np.clip(np.searchsorted(self._tn, t, side="right") - 1, 0, len(self._tn) - 2)
         tk = self._tn[k]
         dx, dy = self._quad(tk, t)
-        return self._Xn[k] + dx, self._Yn[k] + dy, self._ang(t)[2]
+        return self._Xn[k] + dx, self._Yn[k] + dy, self._heading(t)
 
     def velocity(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Desired (v_x, Omega) at the times ts (vectorised)."""
