@@ -43,7 +43,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from operator import attrgetter
@@ -275,7 +275,7 @@ class ControllerNode:
                            drive_frame_name("RPDO1", n)) for n in cfg.drives}
         self._drive_pdos = {name for n in cfg.drives for name in self._names[n][:2]}
         self._drive_list = tuple(self.drives.values())  # in cfg.drives order
-        self._rpdo_values = [(n, self._names[n][2], {"Controlword": 0, "VoltageCommand": 0.0})
+        self._rpdo_values = [(self._names[n][2], {"Controlword": 0, "VoltageCommand": 0.0})
                              for n in cfg.drives]
         self._fault_seen = False  # a TPDO1 reported Fault since the last check
         self._heartbeat_floor = -math.inf  # at most every drive's last heartbeat
@@ -305,8 +305,8 @@ class ControllerNode:
             REF_POSE: self._on_ref_pose, REF_VELOCITY: self._on_ref_velocity}
         for n, (t1, t2, _) in self._names.items():
             d = self.drives[n]
-            handlers[t1] = partial(self._on_tpdo1, d)
-            handlers[t2] = partial(self._on_tpdo2, d)
+            handlers[t1] = self._tpdo1_handler(d)
+            handlers[t2] = self._tpdo2_handler(d)
             handlers[heartbeat_frame_name(n)] = partial(self._on_heartbeat, d)
             handlers[emcy_frame_name(n)] = partial(self._on_emcy, n)
         return handlers
@@ -318,21 +318,30 @@ class ControllerNode:
         if on_frame is not None:
             on_frame(f.signals)
 
-    def _on_tpdo1(self, d: _DriveView, s: Mapping[str, float]) -> None:
-        d.statusword = int(s["Statusword"])
-        d.state = state = drive_state(d.statusword)
-        if state == "Fault":
-            self._fault_seen = True
-        d.omega = s["VelocityActual"] * 2 * math.pi / 60.0 / self.cfg.gear_ratio
-        d.current = s["CurrentActual"] / 1000.0
-        d.seen_pdo = True
-        d.status_seq = self._seq
-        d.status_cycle = self.sync_index
+    def _tpdo1_handler(self, d: _DriveView) -> Callable[[Mapping[str, float]], None]:
+        """TPDO1 of drive ``d``: statusword (state), wheel speed, current (a closure: the
+        handler of four frames a cycle, one call each)."""
+        gear_ratio, pi = self.cfg.gear_ratio, math.pi
+
+        def on_tpdo1(s: Mapping[str, float]) -> None:
+            d.statusword = statusword = int(s["Statusword"])
+            d.state = state = drive_state(statusword)
+            if state == "Fault":
+                self._fault_seen = True
+            d.omega = s["VelocityActual"] * 2 * pi / 60.0 / gear_ratio
+            d.current = s["CurrentActual"] / 1000.0
+            d.seen_pdo = True
+            d.status_seq = self._seq
+            d.status_cycle = self.sync_index
+        return on_tpdo1
 
     @staticmethod
-    def _on_tpdo2(d: _DriveView, s: Mapping[str, float]) -> None:
-        d.position = s["PositionActual"]
-        d.voltage = s["VoltageApplied"]
+    def _tpdo2_handler(d: _DriveView) -> Callable[[Mapping[str, float]], None]:
+        """TPDO2 of drive ``d``: position and applied voltage."""
+        def on_tpdo2(s: Mapping[str, float]) -> None:
+            d.position = s["PositionActual"]
+            d.voltage = s["VoltageApplied"]
+        return on_tpdo2
 
     def _on_heartbeat(self, d: _DriveView, s: Mapping[str, float]) -> None:
         d.nmt = int(s["NMT_State"])
@@ -605,14 +614,19 @@ class ControllerNode:
             self._next_heartbeat = t + self.cfg.heartbeat_period
 
     def _send_rpdos(self, controlwords: dict[int, int], volts: dict[int, float]) -> None:
-        """Every drive's RPDO1: its controlword and voltage (0 V where ``volts`` has none).
+        """Every drive's RPDO1: its controlword and voltage (0 V where ``volts`` has none)."""
+        self._send_commands([controlwords[n] for n in self.drives],
+                            [volts.get(n, 0.0) for n in self.drives])
+
+    def _send_commands(self, controlwords: Sequence[int], volts: Sequence[float]) -> None:
+        """RPDO1 of each drive in ``cfg.drives`` order: controlword and voltage.
 
         One values mapping per drive, refilled each time: the port encodes it at once.
         """
         send = self.port.send
-        for n, name, values in self._rpdo_values:
-            values["Controlword"] = controlwords[n]
-            values["VoltageCommand"] = volts.get(n, 0.0)
+        for (name, values), cw, u in zip(self._rpdo_values, controlwords, volts, strict=True):
+            values["Controlword"] = cw
+            values["VoltageCommand"] = u
             send(name, values)
 
     # the real-time SYNC thread -----------------------------------------------------
@@ -885,7 +899,7 @@ class ControllerNode:
                      *(self._ref_pose or _NAN3), *(self._ref_vel or _NAN3)])
 
     async def _control(self) -> None:
-        enabled = dict.fromkeys(self.drives, CW_ENABLE_OPERATION)
+        enabled = (CW_ENABLE_OPERATION,) * len(self.drives)
         self._controlling = True
         k0 = self.sync_index  # SYNC index of the first control cycle
         timing = self.outcome.timing
@@ -909,13 +923,14 @@ class ControllerNode:
             sample = self._sample_now(t)
             est = self.estimator.update(sample)
             out = self.law.step(des.v_x, des.Omega, sample.omega, est)
-            volts = dict(zip(self.cfg.drives, out.u, strict=True))
+            volts = out.u
             if self._emcy:  # until the drive's next statusword says what it was
                 silent = list(self.drives)
-            for n in silent:  # never drive a wheel on held data
-                volts[n] = 0.0
-            timing.zeroed_commands += len(silent)
-            self._send_rpdos(enabled, volts)
+            if silent:  # never drive a wheel on held data
+                volts = tuple([0.0 if n in silent else u
+                               for n, u in zip(self.drives, volts, strict=True)])
+                timing.zeroed_commands += len(silent)
+            self._send_commands(enabled, volts)
             self.port.send(CTRL_DESIRED, dict(zip(_OMEGA_DESIRED, out.omega_d, strict=True)))
             self.port.send(CTRL_ESTIMATE, {"EstVx": est.v_x, "EstOmega": est.Omega,
                                            "DesiredVx": des.v_x, "DesiredOmega": des.Omega})
