@@ -34,7 +34,7 @@ from canbus.trace import SIM_EPOCH, TraceWriter
 from controllers.estimator import Estimator, IdealEstimator
 from controllers.node import CONTROL_LOG_COLUMNS, ControllerNode, NodeConfig, Outcome
 from controllers.realtime import realtime_thread
-from controllers.trajectory import DesiredTrajectory
+from controllers.trajectory import desired_trajectory
 from controllers.wheel_law import WheelController
 
 MODES = ("lockstep", "realtime")
@@ -61,7 +61,7 @@ def make_controller(scenario: Scenario, letter: str, port: CanPort, mode: str,
     """A controller node for the scenario's manoeuvre (``node_config``: NodeConfig fields)."""
     law = WheelController(letter, scenario.robot.geometry, scenario.drives.model,
                           scenario.control.config)
-    trajectory = DesiredTrajectory(scenario.motion.spec)
+    trajectory = desired_trajectory(scenario.motion.spec)
     cfg = NodeConfig(Ts=scenario.control.Ts, mode=mode, gear_ratio=scenario.drives.n,
                      **(node_config or {}))
     return ControllerNode(port, law, trajectory, estimator or IdealEstimator(), cfg,

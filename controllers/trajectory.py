@@ -13,6 +13,7 @@ completed exactly from the nearest grid node for any query time.
 from __future__ import annotations
 
 import bisect
+import functools
 import itertools
 import math
 from typing import NamedTuple
@@ -323,3 +324,14 @@ class DesiredTrajectory:
         omega, deps, psi = self._ang_s(t)
         X, Y, psi = self._pose_s(t, psi)
         return _new_sample(DesiredSample, (t, vel, omega, acc, deps, X, Y, psi))
+
+
+@functools.lru_cache(maxsize=2)
+def desired_trajectory(spec: MotionSpec) -> DesiredTrajectory:
+    """The DesiredTrajectory of ``spec``, built once for repeated runs of one manoeuvre.
+
+    The object is immutable once built (its pose grid takes milliseconds): runs of
+    controllers A-D and the repetitions of a benchmark share it. Two are kept (a long
+    motion's grid is tens of MB).
+    """
+    return DesiredTrajectory(spec)

@@ -10,7 +10,12 @@ import pytest
 from scipy.integrate import quad, solve_ivp
 
 from controllers.config import MotionSpec
-from controllers.trajectory import DesiredSample, DesiredTrajectory, TrajectoryError
+from controllers.trajectory import (
+    DesiredSample,
+    DesiredTrajectory,
+    TrajectoryError,
+    desired_trajectory,
+)
 
 SPEC = MotionSpec(L1=2.0, L2=2.0, R_t=1.5, phi=math.pi / 2, v_d=0.6, a_max=1.0, eps_max=2.0)
 
@@ -192,3 +197,15 @@ def test_boundary_specs_are_feasible() -> None:
     assert phases["turn"][1] == pytest.approx(phases["cruise"][1], abs=1e-9)
     assert tr.sample(tr.duration).psi == pytest.approx(0.08, abs=1e-12)
     assert tr.distance(np.array([tr.duration]))[0] == pytest.approx(0.48 + 1.5 * 0.08, abs=1e-12)
+
+
+def test_desired_trajectory_is_built_once_per_spec() -> None:
+    """Equal specs share one trajectory object, the same as one built afresh."""
+    spec = MotionSpec(L1=1.5, L2=1.2, R_t=1.0, phi=1.2, v_d=0.5, a_max=1.0, eps_max=4.0)
+    shared = desired_trajectory(spec)
+    assert desired_trajectory(dataclasses.replace(spec)) is shared
+    fresh = DesiredTrajectory(spec)
+    for t in np.linspace(-0.5, fresh.duration + 0.5, 97).tolist():
+        assert shared.sample(t) == fresh.sample(t)
+    other = desired_trajectory(dataclasses.replace(spec, R_t=-1.0))
+    assert other is not shared and other.turn_rate == -shared.turn_rate
