@@ -342,11 +342,12 @@ class CanPort:
             ts = self.wall_clock()
         if self.echoes:
             self._remember(fid, bytes(data))
+        wire = WireData(data)  # the frame's own copy: the trace formats it later
         # positional (timestamp, arbitration_id, is_extended_id, is_remote_frame,
         # is_error_frame, channel, dlc, data): python-can's keyword parsing costs 0.17 us
-        self._bus_send(_message(ts, fid, False, False, False, None, None, WireData(data)))
+        self._bus_send(_message(ts, fid, False, False, False, None, None, wire))
         if self._trace_write is not None:
-            self._trace_write(ts, fid, data, False)
+            self._trace_write(ts, fid, wire, False)
         counter[0] += 1
         return ts
 

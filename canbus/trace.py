@@ -28,12 +28,16 @@ import contextlib
 import copy
 import importlib.util
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 from can.io.logger import MESSAGE_WRITERS
+
+from canbus.candump_text import candump_lines
 
 SIM_EPOCH = 1_700_000_000
 """Seconds added to simulated (lockstep) time in a trace: candump timestamps are epoch
@@ -42,6 +46,8 @@ times, and tools such as log2asc treat a 0 s timestamp as 'not started yet'."""
 CANDUMP = ".log"
 FLUSH_INTERVAL = 0.05
 """Seconds of wall time a text trace may stay in memory before it is written out."""
+PENDING_FRAMES = 4096
+"""Frames a candump trace holds at most before it formats and writes them."""
 NO_GZIP = frozenset({".blf", ".db", ".mf4"})
 """Formats python-can cannot write gzip-compressed."""
 
@@ -111,18 +117,28 @@ class CandumpWriter(can.CanutilsLogWriter):
     seconds added to every timestamp (SIM_EPOCH for simulated time).
     Timestamps never go backwards (candump order). Extended, remote, FD and
     error frames are written as python-can's own writer writes them.
+
+    Classic data frames are held and written in batches (about 0.2 us a frame
+    instead of 0.8 for a line at a time): when :data:`PENDING_FRAMES` are held,
+    on :meth:`write_pending` (a :class:`TraceWriter` calls it on every flush) and
+    on ``stop``; the file's bytes are the same.
     """
 
     def __init__(self, file: Any, channel: str = "can0", epoch: int = 0,
                  append: bool = False) -> None:
+        if "\0" in channel:
+            raise ValueError(f"a candump channel name cannot hold a NUL character: {channel!r}")
         super().__init__(file, channel=channel, append=append)
-        self.frames = 0
         self._epoch_us = int(epoch) * 1_000_000
         self._last_us = -1
-        self._second = None  # the whole second of the last line and its text, "(1700000000."
-        self._second_text = ""
-        self._prefix: dict[int, str] = {}
-        self._write_line = self.file.write
+        self._pending: list[tuple[float, int, bytes | bytearray]] = []
+        self._written = 0
+        self._batch_lock = threading.Lock()  # one batch at a time, in order
+
+    @property
+    def frames(self) -> int:
+        """Frames written so far (held ones included)."""
+        return self._written + len(self._pending)
 
     def on_message_received(self, msg: can.Message) -> None:
         """python-can Listener entry: write one received or sent message."""
@@ -133,29 +149,60 @@ class CandumpWriter(can.CanutilsLogWriter):
 
     def write_frame(self, timestamp: float, arbitration_id: int, data: bytes | bytearray,
                     rx: bool = True) -> None:
-        """Write a classic 11-bit data frame (the port's fast path; ``rx`` is not written)."""
-        us = round(timestamp * 1e6) + self._epoch_us
-        if us < self._last_us:
-            us = self._last_us
-        self._last_us = us
-        second, micro = divmod(us, 1_000_000)
-        if second != self._second:  # "(1700000000.", changes once a second of trace time
-            self._second = second
-            self._second_text = f"({second}."
-        prefix = self._prefix.get(arbitration_id)
-        if prefix is None:  # ") can0 181#", cached per ID: the hot path of every frame
-            prefix = self._prefix[arbitration_id] = f") {self.channel} {arbitration_id:03X}#"
-        self._write_line(f"{self._second_text}{micro:06d}{prefix}{data.hex().upper()}\n")
-        self.frames += 1
+        """Write a classic 11-bit data frame (the port's fast path; ``rx`` is not written).
+
+        The line is formatted with the frame's batch: ``data`` must not change
+        afterwards (a frame's data never does once sent or received).
+        """
+        pending = self._pending
+        pending.append((timestamp, arbitration_id, data))
+        if len(pending) >= PENDING_FRAMES:
+            self.write_pending()
+
+    def write_pending(self) -> None:
+        """Format the frames held so far and hand their text to the file (any thread)."""
+        with self._batch_lock:
+            pending = self._pending
+            n = len(pending)
+            if not n:
+                return
+            batch = pending[:n]  # a frame another thread adds meanwhile stays held
+            stamps, ids, datas = zip(*batch, strict=True)
+            self.file.write(candump_lines(self._microseconds(stamps), ids, datas,
+                                          self.channel))
+            self._written += n
+            del pending[:n]
+
+    def _microseconds(self, stamps: tuple[float, ...]) -> np.ndarray:
+        """Integer-microsecond trace times (``round(t * 1e6)`` + epoch), never going back."""
+        us = np.rint(np.array(stamps, np.float64) * 1e6).astype(np.int64)
+        us += self._epoch_us
+        if us[0] < self._last_us:
+            us[0] = self._last_us
+        np.maximum.accumulate(us, out=us)
+        self._last_us = int(us[-1])
+        return us
 
     def _write_other(self, msg: can.Message) -> None:
+        self.write_pending()  # the lines before it first, and their last time
         us = max(round(msg.timestamp * 1e6) + self._epoch_us, self._last_us)
         self._last_us = us
         shifted = copy.copy(msg)
         shifted.timestamp = us / 1e6
         self.last_timestamp = shifted.timestamp
         super().on_message_received(shifted)
-        self.frames += 1
+        self._written += 1
+
+    def file_size(self) -> int:
+        """Bytes in the file, the held frames written first."""
+        self.write_pending()
+        return super().file_size()
+
+    def stop(self) -> None:
+        """Write the held frames, then close the file."""
+        if not self.file.closed:
+            self.write_pending()
+        super().stop()
 
 
 def _drain(writer: can.BufferedReader, timeout: float = 60.0) -> None:
@@ -232,6 +279,8 @@ class TraceWriter:
         if now - self._flushed < FLUSH_INTERVAL:
             return
         self._flushed = now
+        if isinstance(self.writer, CandumpWriter):
+            self.writer.write_pending()
         fh = getattr(self.writer, "file", None)
         if fh is not None and not fh.closed and self.format != ".blf":
             fh.flush()
@@ -248,6 +297,8 @@ class TraceWriter:
                 os.replace(self.writing, self.path)
 
     def _complete(self) -> None:
+        if isinstance(self.writer, CandumpWriter) and not self.writer.file.closed:
+            self.writer.write_pending()
         fh = getattr(self.writer, "file", None)
         if fh is not None and not getattr(fh, "closed", True):
             with contextlib.suppress(OSError, ValueError, AttributeError):

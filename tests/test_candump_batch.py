@@ -1,0 +1,96 @@
+"""The candump writer's batch formatter writes the very lines a line-at-a-time writer would."""
+
+from __future__ import annotations
+
+import random
+
+import can
+import numpy as np
+import pytest
+
+from canbus import trace as trace_module
+from canbus.candump_text import candump_line, candump_lines
+from canbus.trace import SIM_EPOCH, CandumpWriter, TraceWriter
+
+
+def _random_frames(rng: random.Random, n: int) -> list[tuple[int, int, bytes | bytearray]]:
+    frames = []
+    for _ in range(n):
+        length = rng.choice([0, 1, 2, 4, 6, 8, 8, 8, 12, 64])
+        data = bytes(rng.randrange(256) for _ in range(length))
+        frames.append((rng.randrange(-3_000_000, 4_000_000_000_000),
+                       rng.randrange(0x800), bytearray(data) if rng.random() < 0.5 else data))
+    return frames
+
+
+@pytest.mark.parametrize("channel", ["can0", "vcan12", "bus-ü", "{x}"])
+def test_batch_text_is_the_line_at_a_time_text(channel) -> None:
+    rng = random.Random(channel)
+    for n in (1, 2, 7, 300):
+        frames = _random_frames(rng, n)
+        us = np.array([u for u, _, _ in frames], np.int64)
+        want = "".join(candump_line(u, fid, data, channel) for u, fid, data in frames)
+        got = candump_lines(us, [f for _, f, _ in frames], [d for _, _, d in frames], channel)
+        assert got == want
+    assert candump_lines(np.array([], np.int64), [], [], channel) == ""
+
+
+def _reference(stamps: list[float], epoch: int, channel: str, frames) -> str:
+    """What the one-line-per-frame writer wrote: round(t * 1e6) + epoch, never going back."""
+    last, out = -1, []
+    for t, (fid, data) in zip(stamps, frames, strict=True):
+        us = max(round(t * 1e6) + epoch * 1_000_000, last)
+        last = us
+        out.append(candump_line(us, fid, data, channel))
+    return "".join(out)
+
+
+@pytest.mark.parametrize("epoch", [0, SIM_EPOCH])
+def test_writer_batches_hold_order_and_clamping(tmp_path, monkeypatch, epoch) -> None:
+    monkeypatch.setattr(trace_module, "PENDING_FRAMES", 5)  # many batch boundaries
+    rng = random.Random(epoch)
+    stamps, frames = [], []
+    t = 0.0
+    for _ in range(53):
+        t += rng.choice([0.0, 1e-6, 65e-6, 0.4999995, 1.0])
+        stamps.append(t - rng.choice([0.0, 0.0, 2e-6]))  # some go back: clamped
+        frames.append((rng.randrange(0x800), bytes(rng.randrange(256)
+                                                   for _ in range(rng.randrange(9)))))
+    path = tmp_path / "t.log"
+    writer = CandumpWriter(path, channel="can1", epoch=epoch)
+    for ts, (fid, data) in zip(stamps, frames, strict=True):
+        writer.write_frame(ts, fid, data)
+    assert writer.frames == 53  # held ones counted
+    writer.stop()
+    assert path.read_text() == _reference(stamps, epoch, "can1", frames)
+
+
+def test_other_frames_come_after_the_held_ones(tmp_path) -> None:
+    """An extended frame is written by python-can's writer: the frames before it go first."""
+    path = tmp_path / "t.log"
+    with CandumpWriter(path, epoch=SIM_EPOCH) as writer:
+        writer.write_frame(0.000010, 0x181, b"\x01")
+        writer.write_frame(0.000020, 0x182, b"\x02")
+        writer.on_message_received(can.Message(timestamp=0.000015, arbitration_id=0x1ABCDE,
+                                               data=b"\xAA", is_extended_id=True))
+        writer.write_frame(0.000012, 0x183, b"")  # before the last time: clamped
+        assert writer.frames == 4
+    lines = path.read_text().splitlines()
+    assert lines[0] == "(1700000000.000010) can0 181#01"
+    assert lines[1] == "(1700000000.000020) can0 182#02"
+    assert lines[2].startswith("(1700000000.000020) can0 001ABCDE#AA")
+    assert lines[3] == "(1700000000.000020) can0 183#"
+
+
+def test_trace_writer_close_writes_the_held_frames(tmp_path) -> None:
+    path = tmp_path / "t.log"
+    writer = TraceWriter(path, staged=True)
+    writer.write(0.5, 0x701, b"\x05", rx=False)
+    assert writer.frames_written == 1
+    writer.close()
+    assert path.read_text() == "(0.500000) can0 701#05\n"
+
+
+def test_nul_in_the_channel_name_is_refused(tmp_path) -> None:
+    with pytest.raises(ValueError, match="NUL"):
+        CandumpWriter(tmp_path / "t.log", channel="can\0")
