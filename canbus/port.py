@@ -97,7 +97,8 @@ class ForeignFrame:
 _UNKNOWN = ("", None, 0.0, False, [0])
 _TxEntry = tuple[int, Callable[[Mapping[str, Any]], bytes], bool, list[int]]
 _new_frame = tuple.__new__  # Frame(...) without the NamedTuple's Python-level __new__
-_message = can.Message
+_Message = can.Message
+_new_object = object.__new__
 
 
 class WireData(bytearray):
@@ -112,6 +113,28 @@ class WireData(bytearray):
 
     def __deepcopy__(self, memo: dict[int, Any] | None) -> bytearray:
         return bytearray(self)
+
+
+def _wire_message(timestamp: float, arbitration_id: int, data: bytearray) -> can.Message:
+    """The classic 11-bit data frame ``can.Message(timestamp, arbitration_id, False, ...,
+    data=data)`` builds, slot by slot: 0.15 us instead of 0.35 (its argument handling).
+
+    ``tests/test_port_frames.py`` holds every slot equal to python-can's own.
+    """
+    msg = _new_object(_Message)
+    msg.timestamp = timestamp
+    msg.arbitration_id = arbitration_id
+    msg.is_extended_id = False
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.is_fd = False
+    msg.is_rx = True
+    msg.bitrate_switch = False
+    msg.error_state_indicator = False
+    msg.data = data
+    msg.dlc = len(data)
+    return msg
 
 
 def _raw_decoder(length: int) -> Callable[[bytes], bytes]:
@@ -308,17 +331,21 @@ class CanPort:
         entry = self._tx.get(name)
         if entry is None:
             entry = self._tx_entry(name)
-        return self._transmit(entry, entry[1](values))
+        if self._threadsafe or self.peers:
+            return self._transmit(entry, entry[1](values))
+        return self._put(entry, entry[1](values))  # one thread, nobody to wake
 
     def send_data(self, name: str, data: bytes) -> float:
         """Put a frame a node packed itself on the bus, under its DBC message's ID."""
         entry = self._tx.get(name)
         if entry is None:
             entry = self._tx_entry(name)
-        return self._transmit(entry, data)
+        if self._threadsafe or self.peers:
+            return self._transmit(entry, data)
+        return self._put(entry, data)
 
     def _transmit(self, entry: _TxEntry, data: bytes) -> float:
-        """Time, send, trace and count one frame; under the lock once ``make_threadsafe``."""
+        """``_put`` under the lock once ``make_threadsafe``, then wake the ``peers``."""
         if self._threadsafe:
             with self._lock:
                 ts = self._put(entry, data)
@@ -343,9 +370,7 @@ class CanPort:
         if self.echoes:
             self._remember(fid, bytes(data))
         wire = WireData(data)  # the frame's own copy: the trace formats it later
-        # positional (timestamp, arbitration_id, is_extended_id, is_remote_frame,
-        # is_error_frame, channel, dlc, data): python-can's keyword parsing costs 0.17 us
-        self._bus_send(_message(ts, fid, False, False, False, None, None, wire))
+        self._bus_send(_wire_message(ts, fid, wire))
         if self._trace_write is not None:
             self._trace_write(ts, fid, wire, False)
         counter[0] += 1

@@ -95,3 +95,15 @@ def test_sent_data_deep_copies_as_an_independent_plain_bytearray() -> None:
     assert twin == data and twin is not data
     twin[0] = 9
     assert data[0] == 1
+
+
+def test_sent_messages_are_python_cans_own() -> None:
+    """The port builds its messages slot by slot: every slot as can.Message sets it."""
+    from canbus.port import WireData, _wire_message
+
+    data = WireData(b"\x01\x02\x03")
+    ours = _wire_message(0.25, 0x181, data)
+    theirs = can.Message(timestamp=0.25, arbitration_id=0x181, is_extended_id=False, data=data)
+    slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
+    assert {s: getattr(ours, s) for s in slots} == {s: getattr(theirs, s) for s in slots}
+    assert type(ours) is can.Message and ours.data is data
