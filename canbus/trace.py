@@ -131,14 +131,14 @@ class CandumpWriter(can.CanutilsLogWriter):
         super().__init__(file, channel=channel, append=append)
         self._epoch_us = int(epoch) * 1_000_000
         self._last_us = -1
-        self._pending: list[tuple[float, int, bytes | bytearray]] = []
+        self._pending: list[float | int | bytes | bytearray] = []  # time, ID, data, ...
         self._written = 0
         self._batch_lock = threading.Lock()  # one batch at a time, in order
 
     @property
     def frames(self) -> int:
         """Frames written so far (held ones included)."""
-        return self._written + len(self._pending)
+        return self._written + len(self._pending) // 3
 
     def on_message_received(self, msg: can.Message) -> None:
         """python-can Listener entry: write one received or sent message."""
@@ -155,25 +155,23 @@ class CandumpWriter(can.CanutilsLogWriter):
         afterwards (a frame's data never does once sent or received).
         """
         pending = self._pending
-        pending.append((timestamp, arbitration_id, data))
-        if len(pending) >= PENDING_FRAMES:
+        pending += (timestamp, arbitration_id, data)  # flat: nothing to unzip per batch
+        if len(pending) >= 3 * PENDING_FRAMES:
             self.write_pending()
 
     def write_pending(self) -> None:
         """Format the frames held so far and hand their text to the file (any thread)."""
         with self._batch_lock:
             pending = self._pending
-            n = len(pending)
+            n = len(pending)  # a frame another thread adds meanwhile stays held
             if not n:
                 return
-            batch = pending[:n]  # a frame another thread adds meanwhile stays held
-            stamps, ids, datas = zip(*batch, strict=True)
-            self.file.write(candump_lines(self._microseconds(stamps), ids, datas,
-                                          self.channel))
-            self._written += n
+            self.file.write(candump_lines(self._microseconds(pending[0:n:3]),
+                                          pending[1:n:3], pending[2:n:3], self.channel))
+            self._written += n // 3
             del pending[:n]
 
-    def _microseconds(self, stamps: tuple[float, ...]) -> np.ndarray:
+    def _microseconds(self, stamps: list[float]) -> np.ndarray:
         """Integer-microsecond trace times (``round(t * 1e6)`` + epoch), never going back."""
         us = np.rint(np.array(stamps, np.float64) * 1e6).astype(np.int64)
         us += self._epoch_us
