@@ -46,8 +46,9 @@ times, and tools such as log2asc treat a 0 s timestamp as 'not started yet'."""
 CANDUMP = ".log"
 FLUSH_INTERVAL = 0.05
 """Seconds of wall time a text trace may stay in memory before it is written out."""
-PENDING_FRAMES = 4096
-"""Frames a candump trace holds at most before it formats and writes them."""
+PENDING_FRAMES = 1024
+"""Frames a candump trace holds at most before it formats and writes them (about 36 kB
+of text: a batch this size costs no more a frame than a larger one)."""
 NO_GZIP = frozenset({".blf", ".db", ".mf4"})
 """Formats python-can cannot write gzip-compressed."""
 
@@ -118,7 +119,7 @@ class CandumpWriter(can.CanutilsLogWriter):
     Timestamps never go backwards (candump order). Extended, remote, FD and
     error frames are written as python-can's own writer writes them.
 
-    Classic data frames are held and written in batches (about 0.2 us a frame
+    Classic data frames are held and written in batches (about 0.5 us a frame
     instead of 0.8 for a line at a time): when :data:`PENDING_FRAMES` are held,
     on :meth:`write_pending` (a :class:`TraceWriter` calls it on every flush) and
     on ``stop``; the file's bytes are the same.
