@@ -398,12 +398,16 @@ class CanPort:
         return ts
 
     def send_frames(self, frames: list[Frame | RawFrame]) -> None:
-        """Send frames built by a device, in order (a RawFrame's bytes as they are)."""
+        """Send frames built by a device, in order (a RawFrame's bytes as they are).
+
+        Each through ``send`` or ``send_data``, so a wrapper put on them sees every frame.
+        """
+        send, send_data = self.send, self.send_data  # looked up once a batch
         for f in frames:
             if f.__class__ is RawFrame:
-                self.send_data(f.name, f.data)  # type: ignore[arg-type]
+                send_data(f.name, f.data)  # type: ignore[arg-type]
             else:
-                self.send(f.name, f.signals)  # type: ignore[arg-type]
+                send(f.name, f.signals)  # type: ignore[arg-type]
 
     def _remember(self, fid: int, data: bytes) -> None:
         """Ledger of sent frames, to tell their echoes from foreign frames (bounded).
