@@ -46,9 +46,11 @@ times, and tools such as log2asc treat a 0 s timestamp as 'not started yet'."""
 CANDUMP = ".log"
 FLUSH_INTERVAL = 0.05
 """Seconds of wall time a text trace may stay in memory before it is written out."""
-PENDING_FRAMES = 1024
-"""Frames a candump trace holds at most before it formats and writes them (about 36 kB
-of text: a batch this size costs no more a frame than a larger one)."""
+PENDING_FRAMES = 4096
+"""Frames a candump trace holds at most before it formats and writes them (about 140 kB
+of text; in a lockstep run the 50 ms flush comes about as often). Within a full run a
+batch's numpy passes find cold caches: 4096-frame batches cost 0.6-0.9 us a frame,
+1024-frame ones 0.9-1.1."""
 NO_GZIP = frozenset({".blf", ".db", ".mf4"})
 """Formats python-can cannot write gzip-compressed."""
 
