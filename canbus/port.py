@@ -97,7 +97,8 @@ class ForeignFrame:
 _UNKNOWN = ("", None, 0.0, False, [0])
 _TxEntry = tuple[int, Callable[[Mapping[str, Any]], bytes], bool, list[int]]
 _new_frame = tuple.__new__  # Frame(...) without the NamedTuple's Python-level __new__
-_message = can.Message
+_Message = can.Message
+_new_object = object.__new__
 
 
 class WireData(bytearray):
@@ -112,6 +113,28 @@ class WireData(bytearray):
 
     def __deepcopy__(self, memo: dict[int, Any] | None) -> bytearray:
         return bytearray(self)
+
+
+def _wire_message(timestamp: float, arbitration_id: int, data: bytearray) -> can.Message:
+    """The classic 11-bit data frame ``can.Message(timestamp, arbitration_id, False, ...,
+    data=data)`` builds, slot by slot: 0.15 us instead of 0.35 (its argument handling).
+
+    ``tests/test_port_frames.py`` holds every slot equal to python-can's own.
+    """
+    msg = _new_object(_Message)
+    msg.timestamp = timestamp
+    msg.arbitration_id = arbitration_id
+    msg.is_extended_id = False
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.is_fd = False
+    msg.is_rx = True
+    msg.bitrate_switch = False
+    msg.error_state_indicator = False
+    msg.data = data
+    msg.dlc = len(data)
+    return msg
 
 
 def _raw_decoder(length: int) -> Callable[[bytes], bytes]:
@@ -168,6 +191,7 @@ class CanPort:
         self._malformed: Counter[tuple[int, str]] = Counter()
         self._short: dict[int, int] = {}
         self._raw: set[str] = set()
+        self._ignored: set[str] = set()
         self._wire_by_dlc = tuple(frame_bits(n) / bitrate for n in range(9))
         self._cycle_t = 0.0  # start of the current SYNC cycle (simulated)
         self._free = 0.0  # when the wire is free again (simulated)
@@ -256,10 +280,28 @@ class CanPort:
         own mapping, SDO requests for canopen's server). A frame shorter than the DBC's
         length is still counted and dropped.
         """
+        names = self._known(names)
+        self._raw |= names
+        self._rebuild_rx(names)
+
+    def ignore(self, names: Iterable[str]) -> None:
+        """Messages this node does not read: counted and traced, never decoded nor returned.
+
+        ``recv``/``recv_nowait`` go on to the next frame (a node that would drop
+        them after the port decoded them saves the work). A frame on an own ID is
+        still a foreign frame.
+        """
+        names = self._known(names)
+        self._ignored |= names
+        self._rebuild_rx(names)
+
+    def _known(self, names: Iterable[str]) -> set[str]:
         names = set(names)
         for name in names:
             self.codec.message(name)  # KeyError for a name the DBC lacks
-        self._raw |= names
+        return names
+
+    def _rebuild_rx(self, names: set[str]) -> None:
         for fid, entry in list(self._rx.items()):
             if entry[0] in names:
                 del self._rx[fid]  # rebuilt on the next frame of that ID
@@ -277,7 +319,9 @@ class CanPort:
             entry = _UNKNOWN
         else:
             name, decode = found
-            if name in self._raw:
+            if name in self._ignored:
+                decode = None  # the name stays: counted, not decoded
+            elif name in self._raw:
                 decode = _raw_decoder(self.codec.dlc(name))
             entry = (name, decode, frame_bits(self.codec.dlc(name)) / self.bitrate,
                      fid == self._sync_id, [0])
@@ -308,17 +352,21 @@ class CanPort:
         entry = self._tx.get(name)
         if entry is None:
             entry = self._tx_entry(name)
-        return self._transmit(entry, entry[1](values))
+        if self._threadsafe or self.peers:
+            return self._transmit(entry, entry[1](values))
+        return self._put(entry, entry[1](values))  # one thread, nobody to wake
 
     def send_data(self, name: str, data: bytes) -> float:
         """Put a frame a node packed itself on the bus, under its DBC message's ID."""
         entry = self._tx.get(name)
         if entry is None:
             entry = self._tx_entry(name)
-        return self._transmit(entry, data)
+        if self._threadsafe or self.peers:
+            return self._transmit(entry, data)
+        return self._put(entry, data)
 
     def _transmit(self, entry: _TxEntry, data: bytes) -> float:
-        """Time, send, trace and count one frame; under the lock once ``make_threadsafe``."""
+        """``_put`` under the lock once ``make_threadsafe``, then wake the ``peers``."""
         if self._threadsafe:
             with self._lock:
                 ts = self._put(entry, data)
@@ -342,21 +390,24 @@ class CanPort:
             ts = self.wall_clock()
         if self.echoes:
             self._remember(fid, bytes(data))
-        # positional (timestamp, arbitration_id, is_extended_id, is_remote_frame,
-        # is_error_frame, channel, dlc, data): python-can's keyword parsing costs 0.17 us
-        self._bus_send(_message(ts, fid, False, False, False, None, None, WireData(data)))
+        wire = WireData(data)  # the frame's own copy: the trace formats it later
+        self._bus_send(_wire_message(ts, fid, wire))
         if self._trace_write is not None:
-            self._trace_write(ts, fid, data, False)
+            self._trace_write(ts, fid, wire, False)
         counter[0] += 1
         return ts
 
     def send_frames(self, frames: list[Frame | RawFrame]) -> None:
-        """Send frames built by a device, in order (a RawFrame's bytes as they are)."""
+        """Send frames built by a device, in order (a RawFrame's bytes as they are).
+
+        Each through ``send`` or ``send_data``, so a wrapper put on them sees every frame.
+        """
+        send, send_data = self.send, self.send_data  # looked up once a batch
         for f in frames:
             if f.__class__ is RawFrame:
-                self.send_data(f.name, f.data)  # type: ignore[arg-type]
+                send_data(f.name, f.data)  # type: ignore[arg-type]
             else:
-                self.send(f.name, f.signals)  # type: ignore[arg-type]
+                send(f.name, f.signals)  # type: ignore[arg-type]
 
     def _remember(self, fid: int, data: bytes) -> None:
         """Ledger of sent frames, to tell their echoes from foreign frames (bounded).
@@ -475,7 +526,7 @@ class CanPort:
         name, decode, wire, is_sync, counter = entry
         data = msg.data
         if self.simulated:  # the lockstep clock, inlined: the hot path of every frame
-            if decode is None:
+            if not name:  # an unknown ID: its wire time from its data
                 wire = frame_bits(min(len(data), 8)) / self.bitrate
             elif is_sync and self.cycle_period is not None:
                 self._cycle_t = self._syncs * self.cycle_period
@@ -493,6 +544,12 @@ class CanPort:
             else:
                 write(ts, fid, data, True)
         if decode is None:
+            if name:  # ignored
+                if fid in self._own_ids:
+                    self._foreign_frame(fid, name, bytes(data), ts, None)
+                else:
+                    counter[0] += 1
+                return None
             self._unknown += 1
             self._malformed[(fid, "unknown ID")] += 1
             return None
