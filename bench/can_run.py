@@ -225,6 +225,8 @@ async def _run_pair(scenario: Scenario, letter: str, settings: BusSettings, mode
     if not simulated:  # one event loop: a frame sent wakes the other node at once
         ctrl_port.peers.append(robot_port)
         robot_port.peers.append(ctrl_port)
+    else:  # one event loop: the robot answers when the controller waits, no loop round
+        ctrl_port.serve_peer = robot_node.serve
     if setup is not None:
         setup(robot_node, node)
     robot_task = asyncio.create_task(robot_node.run())

@@ -330,39 +330,78 @@ class RobotNode:
         self.running = True
         self.watchdog_trips = 0
         self.send_errors = 0  # frame batches the bus refused (bus-off)
+        self.failure: BaseException | None = None
+        """What stopped the robot while the controller's port had it answer (``serve``)."""
+        self._watchdog = 0.0 if robot.clock is not None else robot.options.watchdog
+        self._last_sync = time.monotonic()
         port.claim(own)
 
     async def run(self) -> None:
-        """Boot, then answer frames until ``stop()`` (or the task is cancelled)."""
+        """Boot, then answer frames until ``stop()`` (or the task is cancelled).
+
+        A failure while the controller's port had the robot answer (``serve``) ends
+        this task with that exception, as if it had been raised here.
+        """
         port, robot = self.port, self.robot
-        send = self._send
-        trace = port.trace
-        send(robot.boot())
-        realtime = robot.clock is not None
-        wait = min(0.01, robot.Ts) if realtime else 0.05
-        watchdog = 0.0 if realtime else robot.options.watchdog  # lockstep only
-        on_frame = robot.on_frame
-        last_sync = time.monotonic()
+        self._send(robot.boot())
+        wait = min(0.01, robot.Ts) if robot.clock is not None else 0.05
+        self._last_sync = time.monotonic()
         while self.running:
-            f = port.recv_nowait()  # answer everything queued before yielding
-            if f is None:
-                if trace is not None:
-                    trace.flush()
-                if realtime:
-                    send(robot.tick())
-                elif (watchdog and time.monotonic() - last_sync > watchdog
-                      and robot.any_enabled):
-                    self.watchdog_trips += 1
-                    send(robot.controller_lost())
-                f = await port.recv(wait)
-                if f is None:
-                    continue
-            name = f.name
-            if watchdog and name == _SYNC:
-                last_sync = time.monotonic()
-            out = on_frame(name, f.signals)
-            if out:  # most frames (RPDOs, ignored ones) answer nothing
-                send(out)
+            self.serve()  # answer everything queued before yielding
+            if not self.running:
+                break
+            f = await port.recv(wait)
+            if f is not None:
+                self._answer(f)
+        if self.failure is not None:
+            raise self.failure
+
+    def serve(self) -> bool:
+        """Answer every frame already received, then the idle duties; True if any frame came.
+
+        The body of ``run``'s loop, without its wait. In lockstep in one process the
+        controller's port calls it (``CanPort.serve_peer``) when it has nothing to
+        read, so a cycle needs no round of the event loop; a failure then stops the
+        robot (``failure``, raised by ``run``) instead of reaching the controller.
+        """
+        if not self.running:
+            return False
+        recv, answer = self.port.recv_nowait, self._answer
+        answered = False
+        try:
+            f = recv()
+            while f is not None:
+                answer(f)
+                answered = True
+                f = recv()
+            self._idle()
+        except Exception as exc:
+            self.failure = exc
+            self.running = False
+            return False
+        return answered
+
+    def _answer(self, f: Frame) -> None:
+        """React to one frame: the frames it causes are sent."""
+        name = f.name
+        if self._watchdog and name == _SYNC:
+            self._last_sync = time.monotonic()
+        out = self.robot.on_frame(name, f.signals)
+        if out:  # most frames (RPDOs, ignored ones) answer nothing
+            self._send(out)
+
+    def _idle(self) -> None:
+        """Nothing queued: flush the trace; real time: tick; lockstep: the watchdog."""
+        robot = self.robot
+        trace = self.port.trace
+        if trace is not None:
+            trace.flush()
+        if robot.clock is not None:
+            self._send(robot.tick())
+        elif (self._watchdog and time.monotonic() - self._last_sync > self._watchdog
+              and robot.any_enabled):
+            self.watchdog_trips += 1
+            self._send(robot.controller_lost())
 
     def _send(self, frames: list[Frame | RawFrame]) -> None:
         """Send frames; a bus that refuses (bus-off) loses them: counted, the robot goes on."""

@@ -213,6 +213,10 @@ class CanPort:
         self.idle: Callable[[], bool] | None = None
         """Lockstep in one process: True when no frame can come any more now (``recv``
         returns at once then instead of waiting out its timeout; a fault layer sets it)."""
+        self.serve_peer: Callable[[], bool] | None = None
+        """Lockstep in one process: have the peer node answer what it has received, now;
+        True if it did (``recv`` then looks again instead of yielding to the event loop for
+        the peer's turn: a cycle needs no round of the loop)."""
 
     def use_bus(self, bus: Any) -> None:
         """Talk to ``bus`` from now on (a fault layer wrapping the bus; before ``recv``)."""
@@ -651,7 +655,7 @@ class CanPort:
                 except TimeoutError:
                     if self._fd >= 0:
                         return None
-            else:
+            elif self.serve_peer is None or not self.serve_peer():
                 await asyncio.sleep(self.poll_interval)
             frame = self.recv_nowait()
             if frame is not None or self.foreign_total != foreign:

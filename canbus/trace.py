@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import importlib.util
 import os
 import threading
@@ -79,11 +80,18 @@ class TraceError(ValueError):
     """A trace file name python-can has no writer for (exit code 2 at the CLI)."""
 
 
-def trace_formats() -> list[str]:
-    """File extensions python-can writes (its writers and writer plugins)."""
+@functools.cache
+def _load_writer_plugins() -> None:
+    """Register python-can's writer plugins (entry points), once a process: a scan of the
+    installed packages' metadata costs about 2 ms, and every trace opened asks."""
     from can.io.logger import _update_writer_plugins
 
     _update_writer_plugins()
+
+
+def trace_formats() -> list[str]:
+    """File extensions python-can writes (its writers and writer plugins)."""
+    _load_writer_plugins()
     return sorted(MESSAGE_WRITERS)
 
 

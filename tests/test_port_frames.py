@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import logging
 
@@ -138,3 +139,34 @@ def test_ignored_messages_are_counted_and_traced_not_returned(tmp_path) -> None:
         other.shutdown()
     assert [line.split()[2] for line in (tmp_path / "t.log").read_text().splitlines()] == [
         "080#01", "38F#0000000000000000", "181#0000000000000000", "701#05"]
+
+
+async def test_serve_peer_answers_a_wait_without_a_round_of_the_event_loop(pair) -> None:
+    """Lockstep in one process: recv has the peer answer now instead of yielding to it."""
+    port, other = pair
+    rounds = 0
+
+    async def count_rounds() -> None:
+        nonlocal rounds
+        while True:
+            rounds += 1
+            await asyncio.sleep(0)
+
+    counter = asyncio.create_task(count_rounds())
+    await asyncio.sleep(0)
+    served = []
+
+    def serve_peer() -> bool:
+        served.append(rounds)
+        send(other, 0x080, b"\x05")
+        return True
+
+    port.serve_peer = serve_peer
+    start = rounds
+    frame = await port.recv(1.0)
+    assert frame is not None and frame.name == "SYNC" and frame.signals["SYNC_Counter"] == 5
+    assert rounds == start and served == [start]  # no yield: the counter task never ran
+    port.serve_peer = lambda: False  # a peer with nothing to say: the loop goes round
+    assert await port.recv(0.01) is None
+    assert rounds > start
+    counter.cancel()

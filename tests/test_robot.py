@@ -77,3 +77,33 @@ def test_node_takes_the_ignored_controller_messages_undecoded(scenario) -> None:
     finally:
         robot_bus.shutdown()
         ctrl_bus.shutdown()
+
+
+def test_a_robot_failure_while_the_controller_waits_stops_the_robot_not_the_controller(
+        scenario) -> None:
+    """Lockstep in one process the controller's port has the robot answer (serve_peer): a
+    fault in the robot then ends the robot's task with it, and the controller stops safely."""
+    from bench.can_run import run_on_bus
+    from bench.scenario import load_scenario
+
+    tiny = load_scenario(overrides=["motion.L1=0.3", "motion.L2=0.3", "motion.R_t=1.0",
+                                    "motion.phi=0.3", "motion.settle_time=0.0"])
+    seen: dict[str, object] = {}
+
+    def setup(robot_node, node) -> None:
+        robot = robot_node.robot
+        on_frame = robot.on_frame
+        seen["served"] = node.port.serve_peer == robot_node.serve
+
+        def failing(name, signals):
+            if name == dbc.SYNC and robot.syncs == 60:
+                raise RuntimeError("drive firmware crashed")
+            return on_frame(name, signals)
+
+        robot.on_frame = failing
+
+    res = run_on_bus(tiny, "A", interface="skidbench", channel="robot-fails", setup=setup)
+    assert seen["served"]
+    assert res.outcome.exit_code == 1
+    assert res.outcome.reason == "emulated robot stopped: RuntimeError: drive firmware crashed"
+    assert 0 < res.outcome.cycles < 60
