@@ -385,7 +385,7 @@ def bench_breakdown(sc: Scenario, letter: str, tmp: Path, interface: str) -> dic
     """Per-cycle time of the physics, the robot devices and the controller's computation.
 
     One instrumented lockstep run: physics = Plant.step + Plant.snapshot; drive
-    firmware = DriveDevice.on_sync/on_frame/tick; sensor models = the IMU/GNSS
+    firmware = DriveDevice.on_sync_into/on_rpdo/on_frame/tick_into; sensor models = the IMU/GNSS
     noise models' measure; robot nodes = the rest of EmulatedRobot.on_frame
     (sensor nodes, frame sorting, recording); controller = wheel law, trajectory,
     estimator, sample assembly, heartbeat check and its log row. The control
@@ -406,7 +406,8 @@ def bench_breakdown(sc: Scenario, letter: str, tmp: Path, interface: str) -> dic
     groups = {
         "physics": [(_Plant, "step"), (_Plant, "snapshot")],
         "robot": [(EmulatedRobot, "on_frame")],
-        "drives": [(DriveDevice, "on_sync"), (DriveDevice, "on_frame"), (DriveDevice, "tick")],
+        "drives": [(DriveDevice, "on_sync_into"), (DriveDevice, "on_rpdo"),
+                   (DriveDevice, "on_frame"), (DriveDevice, "tick_into")],
         "sensors": [(sensors, "measure")],
         "controller": [(WheelController, "step"), (_Trajectory, "sample"),
                        (IdealEstimator, "update"), (ControllerNode, "_log"),

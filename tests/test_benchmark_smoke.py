@@ -117,6 +117,9 @@ def test_whole_benchmark_on_a_tiny_workload(speed, tmp_path, capsys) -> None:
                   "controller_us", "bus_us", "codec_us", "trace_us")
         assert set(speed.PARTS) <= set(parts)
         assert parts["physics_us"] < parts["total_us"]
+        # the timed methods are the ones a cycle calls: four drives' firmware in Python
+        # cannot cost under a microsecond a cycle (0.1 us: methods no longer called)
+        assert parts["drives_us"] > 1.0 and parts["controller_us"] > 1.0
         t = r["targets"][f"lockstep_{interface}_rtf"]
         assert t["target"] == {"virtual": 10.0, "skidbench": 30.0}[interface]
         assert t["measured"] == min(row["rtf"] for row in r["lockstep"][interface].values())
