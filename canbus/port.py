@@ -191,7 +191,6 @@ class CanPort:
         self._malformed: Counter[tuple[int, str]] = Counter()
         self._short: dict[int, int] = {}
         self._raw: set[str] = set()
-        self._ignored: set[str] = set()
         self._wire_by_dlc = tuple(frame_bits(n) / bitrate for n in range(9))
         self._cycle_t = 0.0  # start of the current SYNC cycle (simulated)
         self._free = 0.0  # when the wire is free again (simulated)
@@ -284,28 +283,10 @@ class CanPort:
         own mapping, SDO requests for canopen's server). A frame shorter than the DBC's
         length is still counted and dropped.
         """
-        names = self._known(names)
-        self._raw |= names
-        self._rebuild_rx(names)
-
-    def ignore(self, names: Iterable[str]) -> None:
-        """Messages this node does not read: counted and traced, never decoded nor returned.
-
-        ``recv``/``recv_nowait`` go on to the next frame (a node that would drop
-        them after the port decoded them saves the work). A frame on an own ID is
-        still a foreign frame.
-        """
-        names = self._known(names)
-        self._ignored |= names
-        self._rebuild_rx(names)
-
-    def _known(self, names: Iterable[str]) -> set[str]:
         names = set(names)
         for name in names:
             self.codec.message(name)  # KeyError for a name the DBC lacks
-        return names
-
-    def _rebuild_rx(self, names: set[str]) -> None:
+        self._raw |= names
         for fid, entry in list(self._rx.items()):
             if entry[0] in names:
                 del self._rx[fid]  # rebuilt on the next frame of that ID
@@ -323,9 +304,7 @@ class CanPort:
             entry = _UNKNOWN
         else:
             name, decode = found
-            if name in self._ignored:
-                decode = None  # the name stays: counted, not decoded
-            elif name in self._raw:
+            if name in self._raw:
                 decode = _raw_decoder(self.codec.dlc(name))
             entry = (name, decode, frame_bits(self.codec.dlc(name)) / self.bitrate,
                      fid == self._sync_id, [0])
@@ -530,7 +509,7 @@ class CanPort:
         name, decode, wire, is_sync, counter = entry
         data = msg.data
         if self.simulated:  # the lockstep clock, inlined: the hot path of every frame
-            if not name:  # an unknown ID: its wire time from its data
+            if decode is None:  # an unknown ID: its wire time from its data
                 wire = frame_bits(min(len(data), 8)) / self.bitrate
             elif is_sync and self.cycle_period is not None:
                 self._cycle_t = self._syncs * self.cycle_period
@@ -548,12 +527,6 @@ class CanPort:
             else:
                 write(ts, fid, data, True)
         if decode is None:
-            if name:  # ignored
-                if fid in self._own_ids:
-                    self._foreign_frame(fid, name, bytes(data), ts, None)
-                else:
-                    counter[0] += 1
-                return None
             self._unknown += 1
             self._malformed[(fid, "unknown ID")] += 1
             return None

@@ -30,7 +30,6 @@ NMT_START = 0x01
 NMT_PRE_OPERATIONAL = 0x80
 
 
-@functools.lru_cache(maxsize=1024)
 @functools.lru_cache(maxsize=1024)  # a drive reports a handful of statuswords, 4 a cycle
 def drive_state(statusword: int) -> str:
     """Name of the CiA 402 state a statusword reports ('unknown' if none matches)."""

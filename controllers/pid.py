@@ -95,25 +95,11 @@ class PID:
     def step_signed(self, error: float) -> tuple[float, int]:
         """``step`` as (clamped output, clamp sign): propose and commit in one call.
 
-        The per-cycle path of controllers A and B (one call a wheel, no result object);
-        a test holds it equal to ``propose`` then ``commit``.
+        The per-cycle path of controllers A and B (no result object).
         """
-        K_P, K_I, K_D = self._k
-        e_prev = self._e_prev
-        de = 0.0 if e_prev is None else (error - e_prev) / self.Ts
-        raw = K_P * error + K_I * self.integral + K_D * de
-        limit = self.out_limit
-        if raw > limit:
-            out, sign = limit, 1
-        elif raw < -limit:
-            out, sign = -limit, -1
-        else:
-            out, sign = raw, 0
+        raw, out, sign = self.propose(error)
         self.last_unclamped = raw
-        pushes = K_I * error
-        if not ((sign > 0 and pushes > 0) or (sign < 0 and pushes < 0)):
-            self.integral += error * self.Ts  # not pushing into the clamp (see commit)
-        self._e_prev = error
+        self.commit(error, sign)
         return out, sign
 
     def step(self, error: float) -> PIDResult:

@@ -175,11 +175,10 @@ class WheelController:
         u, sat, torque = [], [], []
         for pid, model, e, w in zip(self._pids, self._models, err, omega_meas, strict=True):
             raw, M_d, s_torque = pid.propose(e)
-            command = model.solve(M_d, w)
-            s_volts = command[5]
+            volts, _, _, _, _, s_volts = model.solve(M_d, w)
             pid.last_unclamped = raw
             pid.commit(e, s_torque, s_volts)
-            u.append(command[0])
+            u.append(volts)
             sat.append(s_torque != 0 or s_volts != 0)
             torque.append(M_d)
         return _quad(u), (sat[0], sat[1], sat[2], sat[3]), _quad(torque)

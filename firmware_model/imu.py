@@ -223,7 +223,7 @@ class Imu:
         self.samples += 1
         if self.ideal:
             return f_true, w_true
-        n = self._noise.pop() if self._noise else self._next_noise()
+        n = self._next_noise()
         cfg = self.cfg
         accel = _sensed(f_true, self._accel_gain, self._accel_bias, self._accel_sigma, n, 0,
                         cfg.accel_lsb)

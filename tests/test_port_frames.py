@@ -110,37 +110,6 @@ def test_sent_messages_are_python_cans_own() -> None:
     assert type(ours) is can.Message and ours.data is data
 
 
-def test_ignored_messages_are_counted_and_traced_not_returned(tmp_path) -> None:
-    from canbus.trace import TraceWriter
-
-    channel = f"port-frames-{next(_channels)}"
-    a, other = open_bus("skidbench", channel), open_bus("skidbench", channel)
-    trace = TraceWriter(tmp_path / "t.log")
-    port = CanPort(a, CODEC, trace=trace, cycle_period=0.005)
-    try:
-        port.ignore(["CTRL_DESIRED", "SYNC"])
-        port.claim(["HEARTBEAT_1"])
-        send(other, 0x080, b"\x01")  # SYNC, ignored: its clock still runs
-        send(other, 0x38F, bytes(8))  # CTRL_DESIRED
-        send(other, 0x181, bytes(8))  # TPDO1_1: the first frame returned
-        f = port.recv_nowait()
-        assert f.name == "TPDO1_1" and port.recv_nowait() is None
-        assert f.timestamp == pytest.approx((65 + 135) / 1e6)  # after the two ignored frames
-        assert port.stats.by_name == {"SYNC": 1, "CTRL_DESIRED": 1, "TPDO1_1": 1}
-        assert port.stats.received == 3 and port.stats.unknown == 0
-        port.ignore(["HEARTBEAT_1"])  # an own ID: a frame on it stays foreign
-        send(other, 0x701, b"\x05")
-        assert port.recv_nowait() is None and port.foreign_total == 1
-        with pytest.raises(KeyError):
-            port.ignore(["NO_SUCH_MESSAGE"])
-    finally:
-        trace.close()
-        a.shutdown()
-        other.shutdown()
-    assert [line.split()[2] for line in (tmp_path / "t.log").read_text().splitlines()] == [
-        "080#01", "38F#0000000000000000", "181#0000000000000000", "701#05"]
-
-
 async def test_serve_peer_answers_a_wait_without_a_round_of_the_event_loop(pair) -> None:
     """Lockstep in one process: recv has the peer answer now instead of yielding to it."""
     port, other = pair
