@@ -3,22 +3,34 @@
 Formatting a line per frame in Python costs about 0.6 us (an f-string, a zero-padded
 field, a hex conversion, a file write); this builds every line of a batch in a few
 numpy passes instead: each line is a row of a byte matrix whose fields sit in
-fixed columns, padded with NUL bytes that are dropped at the end.
-``tests/test_traces.py`` holds the text equal to the one-line-per-frame reference
-(:func:`candump_line`) on random frames.
+fixed columns, padded with NUL bytes that are dropped at the end. Each field is
+copied as one opaque item a row (a ``V3`` microsecond half, the ``) can0 181#``
+prefix of the ID), gathered from a table made once per channel: a copy a row,
+not one per byte.
+``tests/test_candump_batch.py`` holds the text equal to the one-line-per-frame
+reference (:func:`candump_line`) on random frames.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import binascii
+import functools
+from collections.abc import Sequence
 
 import numpy as np
 
+CLASSIC_IDS = 0x800
+"""11-bit identifiers: the IDs with a row in a formatter's prefix table."""
+MAX_DATA = 64
+"""The longest data field a batch lays out (CAN FD); longer ones take the reference path."""
+
 _HEX_PAIRS = np.frombuffer(b"".join(f"{b:02X}".encode() for b in range(256)), np.uint16)
-"""Byte value -> its two upper-case hex digits, as one little-endian uint16 of ASCII."""
-_TRIPLES = np.frombuffer(b"".join(f"{k:03d}".encode() for k in range(1000)),
-                         np.uint8).reshape(1000, 3)
-"""0..999 -> its three decimal digits in ASCII (a microsecond field is two of them)."""
+"""Byte value -> its two upper-case hex digits, as one native uint16 of ASCII."""
+_TRIPLES = np.frombuffer(b"".join(f"{k:03d}".encode() for k in range(1000)), "V3")
+"""0..999 -> its three decimal digits in ASCII, one 3-byte item each (a microsecond field
+is two of them)."""
+_PRESENT = np.arange(MAX_DATA) < np.arange(MAX_DATA + 1)[:, None]
+"""Row n: True for the first n of MAX_DATA data bytes (which hex columns a frame fills)."""
 _NEWLINE = 10
 
 
@@ -31,29 +43,101 @@ def candump_line(us: int, arbitration_id: int, data: bytes | bytearray, channel:
     return f"({second}.{micro:06d}) {channel} {arbitration_id:03X}#{data.hex().upper()}\n"
 
 
-def _padded_rows(texts: Sequence[str]) -> np.ndarray:
-    """A (len(texts), longest) matrix of the UTF-8 texts, NUL-padded on the right."""
-    encoded = [t.encode() for t in texts]
-    width = max(map(len, encoded))
-    return np.frombuffer(b"".join(e.ljust(width, b"\0") for e in encoded),
-                         np.uint8).reshape(len(encoded), width)
+def _field(rows: np.ndarray, start: int, width: int) -> np.ndarray:
+    """Columns ``start:start + width`` of a byte matrix as one ``V<width>`` item a row."""
+    return rows[:, start:start + width].view(f"V{width}")[:, 0]
 
 
-def _per_row(values: np.ndarray, text: Callable[[int], str]) -> np.ndarray:
-    """Row i: ``text(values[i])``, built once per distinct value."""
-    distinct, which = np.unique(values, return_inverse=True)
-    return _padded_rows([text(v) for v in distinct.tolist()])[which.ravel()]
+class CandumpFormatter:
+    """The candump ``-L`` lines of classic frames on one channel, a batch at a time.
+
+    Holds the ``) {channel} {id:03X}#`` text of every 11-bit ID (a 2048-row table,
+    built once, read-only), so a batch gathers each line's prefix with one copy.
+    Get one with :func:`formatter` (one per channel and process).
+    """
+
+    def __init__(self, channel: str) -> None:
+        if "\0" in channel:
+            raise ValueError(f"a candump channel name cannot hold a NUL character: {channel!r}")
+        self.channel = channel
+        lead = f") {channel} ".encode()
+        ids = np.arange(CLASSIC_IDS)
+        table = np.empty((CLASSIC_IDS, len(lead) + 4), np.uint8)
+        table[:, :len(lead)] = np.frombuffer(lead, np.uint8)
+        table[:, len(lead)] = np.frombuffer(b"0123456789ABCDEF", np.uint8)[ids >> 8]
+        table[:, len(lead) + 1:-1] = _HEX_PAIRS[ids & 0xFF].view(np.uint8).reshape(-1, 2)
+        table[:, -1] = ord("#")
+        self._prefix_width = table.shape[1]
+        self._prefixes = table.view(f"V{table.shape[1]}").ravel()
+        self._prefixes.flags.writeable = False
+
+    def _line_at_a_time(self, us: np.ndarray, ids: Sequence[int],
+                        datas: Sequence[bytes | bytearray]) -> str:
+        """The reference lines: for what the table does not hold (an ID of 0x800 or more)
+        or the layout does not (data over MAX_DATA bytes); no CAN frame is either."""
+        return "".join(map(candump_line, us.tolist(), ids, datas, [self.channel] * len(ids)))
+
+    def lines(self, us: np.ndarray, ids: Sequence[int], datas: Sequence[bytes | bytearray]
+              ) -> str:
+        """The lines of frames (integer-microsecond times), in order: exactly
+        ``"".join(candump_line(...))`` of each frame."""
+        n = len(ids)
+        if n == 0:
+            return ""
+        us = np.asarray(us, np.int64)
+        id_array = np.fromiter(ids, np.intp, n)
+        lengths = _lengths(datas)
+        if lengths is None or id_array.min() < 0 or id_array.max() >= CLASSIC_IDS:
+            return self._line_at_a_time(us, ids, datas)
+        width = int(lengths.max())
+        second, micro = np.divmod(us, 1_000_000)
+        milli, micro = np.divmod(micro, 1000)
+        starts = [0, *(np.flatnonzero(second[1:] != second[:-1]) + 1).tolist()]
+        heads = [f"({s}.".encode() for s in second[starts].tolist()]  # a run of one second
+        head_width = max(map(len, heads))
+        prefix_width = self._prefix_width
+        rows = np.empty((n, head_width + 6 + prefix_width + 2 * width + 1), np.uint8)
+        head = _field(rows, 0, head_width)
+        for start, end, text in zip(starts, [*starts[1:], n], heads, strict=True):
+            head[start:end] = text.ljust(head_width, b"\0")
+        np.take(_TRIPLES, milli, out=_field(rows, head_width, 3), mode="clip")
+        np.take(_TRIPLES, micro, out=_field(rows, head_width + 3, 3), mode="clip")
+        column = head_width + 6
+        np.take(self._prefixes, id_array, out=_field(rows, column, prefix_width), mode="clip")
+        _put_hex(rows[:, column + prefix_width:-1], lengths, datas)
+        rows[:, -1] = _NEWLINE
+        return str(rows[rows != 0].data, "utf-8")
+
+    def _line_at_a_time(self, us: np.ndarray, ids: Sequence[int],
+                        datas: Sequence[bytes | bytearray]) -> str:
+        """The reference lines, for what the layout does not hold: an ID of 0x800 or more,
+        data over MAX_DATA bytes (no CAN frame has either)."""
+        return "".join(map(candump_line, us.tolist(), ids, datas, [self.channel] * len(ids)))
 
 
-def _hex_digits(datas: Sequence[bytes | bytearray]) -> np.ndarray:
-    """Row i: the upper-case hex digits of datas[i], NUL-padded to the longest."""
-    n = len(datas)
-    lengths = np.fromiter(map(len, datas), np.int64, n)
-    width = int(lengths.max())
-    present = np.arange(width) < lengths[:, None]
-    data = np.zeros((n, width), np.uint8)
-    data[present] = np.frombuffer(b"".join(datas), np.uint8)  # row-major: in frame order
-    return np.where(present, _HEX_PAIRS[data], 0).view(np.uint8)
+def _lengths(datas: Sequence[bytes | bytearray]) -> np.ndarray | None:
+    """Each data field's length (None if one is over MAX_DATA bytes)."""
+    try:
+        lengths = np.frombuffer(bytearray(map(len, datas)), np.uint8)  # one C pass
+    except ValueError:  # 256 bytes or more
+        return None
+    return lengths if lengths.max() <= MAX_DATA else None
+
+
+def _put_hex(columns: np.ndarray, lengths: np.ndarray, datas: Sequence[bytes | bytearray]
+             ) -> None:
+    """Row i of ``columns`` (2 x the longest length wide): the hex digits of datas[i],
+    NUL after them."""
+    digits = np.zeros((len(lengths), columns.shape[1] // 2), np.uint16)
+    digits[np.take(_PRESENT[:, :digits.shape[1]], lengths, axis=0)] = np.frombuffer(
+        binascii.hexlify(b"".join(datas)).upper(), np.uint16)  # a pair a byte, in order
+    columns.view(np.uint16)[...] = digits
+
+
+@functools.cache
+def formatter(channel: str) -> CandumpFormatter:
+    """The formatter of ``channel`` (made once a process: it holds only read-only tables)."""
+    return CandumpFormatter(channel)
 
 
 def candump_lines(us: np.ndarray, ids: Sequence[int], datas: Sequence[bytes | bytearray],
@@ -63,15 +147,4 @@ def candump_lines(us: np.ndarray, ids: Sequence[int], datas: Sequence[bytes | by
     Exactly ``"".join(candump_line(...))`` of each frame. ``channel`` must not hold a
     NUL character (the padding).
     """
-    n = len(ids)
-    if n == 0:
-        return ""
-    second, micro = np.divmod(np.asarray(us, np.int64), 1_000_000)
-    milli, micro = np.divmod(micro, 1000)
-    rows = np.concatenate([
-        _per_row(second, lambda s: f"({s}."),
-        _TRIPLES[milli], _TRIPLES[micro],
-        _per_row(np.fromiter(ids, np.int64, n), lambda i: f") {channel} {i:03X}#"),
-        _hex_digits(datas),
-        np.full((n, 1), _NEWLINE, np.uint8)], axis=1)
-    return rows[rows != 0].tobytes().decode()
+    return formatter(channel).lines(us, ids, datas)

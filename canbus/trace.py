@@ -38,7 +38,7 @@ import can
 import numpy as np
 from can.io.logger import MESSAGE_WRITERS
 
-from canbus.candump_text import candump_lines
+from canbus.candump_text import formatter
 
 SIM_EPOCH = 1_700_000_000
 """Seconds added to simulated (lockstep) time in a trace: candump timestamps are epoch
@@ -137,8 +137,7 @@ class CandumpWriter(can.CanutilsLogWriter):
 
     def __init__(self, file: Any, channel: str = "can0", epoch: int = 0,
                  append: bool = False) -> None:
-        if "\0" in channel:
-            raise ValueError(f"a candump channel name cannot hold a NUL character: {channel!r}")
+        self._format = formatter(channel).lines  # ValueError for a NUL in the name
         super().__init__(file, channel=channel, append=append)
         self._epoch_us = int(epoch) * 1_000_000
         self._last_us = -1
@@ -177,14 +176,16 @@ class CandumpWriter(can.CanutilsLogWriter):
             n = len(pending)  # a frame another thread adds meanwhile stays held
             if not n:
                 return
-            self.file.write(candump_lines(self._microseconds(pending[0:n:3]),
-                                          pending[1:n:3], pending[2:n:3], self.channel))
+            self.file.write(self._format(self._microseconds(pending[0:n:3]),
+                                         pending[1:n:3], pending[2:n:3]))
             self._written += n // 3
             del pending[:n]
 
     def _microseconds(self, stamps: list[float]) -> np.ndarray:
         """Integer-microsecond trace times (``round(t * 1e6)`` + epoch), never going back."""
-        us = np.rint(np.array(stamps, np.float64) * 1e6).astype(np.int64)
+        scaled = np.fromiter(stamps, np.float64, len(stamps))
+        scaled *= 1e6
+        us = np.rint(scaled, out=scaled).astype(np.int64)
         us += self._epoch_us
         if us[0] < self._last_us:
             us[0] = self._last_us

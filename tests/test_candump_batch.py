@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from canbus import trace as trace_module
-from canbus.candump_text import candump_line, candump_lines
+from canbus.candump_text import CandumpFormatter, candump_line, candump_lines, formatter
 from canbus.trace import SIM_EPOCH, CandumpWriter, TraceWriter
 
 
@@ -33,6 +33,30 @@ def test_batch_text_is_the_line_at_a_time_text(channel) -> None:
         got = candump_lines(us, [f for _, f, _ in frames], [d for _, _, d in frames], channel)
         assert got == want
     assert candump_lines(np.array([], np.int64), [], [], channel) == ""
+
+
+def test_batch_text_outside_the_table_is_the_line_at_a_time_text() -> None:
+    """An ID of 0x800 or more (a malformed 11-bit frame) and data over 64 bytes: the
+    reference lines; a batch of empty data fields: no hex columns at all."""
+    us = np.array([1_700_000_000_000_001, 1_700_000_000_999_999, 1_700_000_001_000_000])
+    for ids, datas in (([0x1234, 0x7FF, 0], [b"\x01", b"", b"\xff" * 8]),
+                       ([0x181, 0x182, 0x183], [b"\x01", bytes(range(200)) * 2, b""]),
+                       ([0x181, 0x182, 0x183], [b"", b"", bytearray()])):
+        want = "".join(candump_line(u, i, d, "can0")
+                       for u, i, d in zip(us.tolist(), ids, datas, strict=True))
+        assert candump_lines(us, ids, datas, "can0") == want
+
+
+def test_formatter_is_made_once_a_channel_and_cannot_change() -> None:
+    """The writers of one channel share one formatter: its tables must be read-only."""
+    assert formatter("can7") is formatter("can7")
+    assert formatter("can7") is not formatter("can8")
+    with pytest.raises(ValueError, match="read-only"):
+        formatter("can7")._prefixes[0x181] = formatter("can7")._prefixes[0x182]
+    fresh = CandumpFormatter("can7")
+    us = np.arange(3, dtype=np.int64) * 65
+    assert fresh.lines(us, [1, 2, 3], [b"a", b"b", b"c"]) == formatter("can7").lines(
+        us, [1, 2, 3], [b"a", b"b", b"c"])
 
 
 def _reference(stamps: list[float], epoch: int, channel: str, frames) -> str:
