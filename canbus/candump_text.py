@@ -71,25 +71,29 @@ class CandumpFormatter:
         self._prefixes = table.view(f"V{table.shape[1]}").ravel()
         self._prefixes.flags.writeable = False
 
-    def _line_at_a_time(self, us: np.ndarray, ids: Sequence[int],
-                        datas: Sequence[bytes | bytearray]) -> str:
-        """The reference lines: for what the table does not hold (an ID of 0x800 or more)
-        or the layout does not (data over MAX_DATA bytes); no CAN frame is either."""
-        return "".join(map(candump_line, us.tolist(), ids, datas, [self.channel] * len(ids)))
-
     def lines(self, us: np.ndarray, ids: Sequence[int], datas: Sequence[bytes | bytearray]
               ) -> str:
         """The lines of frames (integer-microsecond times), in order: exactly
         ``"".join(candump_line(...))`` of each frame."""
+        if not len(ids):
+            return ""
+        lengths = _lengths(datas)
+        if lengths is None:
+            return self._line_at_a_time(np.asarray(us, np.int64), ids, datas)
+        return self.joined_lines(us, np.fromiter(ids, np.int64, len(ids)), lengths,
+                                 b"".join(datas))
+
+    def joined_lines(self, us: np.ndarray, ids: np.ndarray, lengths: np.ndarray,
+                     joined: bytes | bytearray) -> str:
+        """:meth:`lines` of frames given as arrays: their times, IDs, data lengths, and
+        their data bytes one after the other (how a writer holds them)."""
         n = len(ids)
         if n == 0:
             return ""
         us = np.asarray(us, np.int64)
-        id_array = np.fromiter(ids, np.intp, n)
-        lengths = _lengths(datas)
-        if lengths is None or id_array.min() < 0 or id_array.max() >= CLASSIC_IDS:
-            return self._line_at_a_time(us, ids, datas)
         width = int(lengths.max())
+        if ids.min() < 0 or ids.max() >= CLASSIC_IDS or width > MAX_DATA:
+            return self._line_at_a_time(us, ids.tolist(), _split(joined, lengths))
         second, micro = np.divmod(us, 1_000_000)
         milli, micro = np.divmod(micro, 1000)
         starts = [0, *(np.flatnonzero(second[1:] != second[:-1]) + 1).tolist()]
@@ -103,8 +107,8 @@ class CandumpFormatter:
         np.take(_TRIPLES, milli, out=_field(rows, head_width, 3), mode="clip")
         np.take(_TRIPLES, micro, out=_field(rows, head_width + 3, 3), mode="clip")
         column = head_width + 6
-        np.take(self._prefixes, id_array, out=_field(rows, column, prefix_width), mode="clip")
-        _put_hex(rows[:, column + prefix_width:-1], lengths, datas)
+        np.take(self._prefixes, ids, out=_field(rows, column, prefix_width), mode="clip")
+        _put_hex(rows[:, column + prefix_width:-1], lengths, joined)
         rows[:, -1] = _NEWLINE
         return str(rows[rows != 0].data, "utf-8")
 
@@ -116,21 +120,25 @@ class CandumpFormatter:
 
 
 def _lengths(datas: Sequence[bytes | bytearray]) -> np.ndarray | None:
-    """Each data field's length (None if one is over MAX_DATA bytes)."""
+    """Each data field's length (None if one is 256 bytes or more)."""
     try:
-        lengths = np.frombuffer(bytearray(map(len, datas)), np.uint8)  # one C pass
-    except ValueError:  # 256 bytes or more
+        return np.frombuffer(bytearray(map(len, datas)), np.uint8)  # one C pass
+    except ValueError:
         return None
-    return lengths if lengths.max() <= MAX_DATA else None
 
 
-def _put_hex(columns: np.ndarray, lengths: np.ndarray, datas: Sequence[bytes | bytearray]
-             ) -> None:
-    """Row i of ``columns`` (2 x the longest length wide): the hex digits of datas[i],
-    NUL after them."""
+def _split(joined: bytes | bytearray, lengths: np.ndarray) -> list[bytes]:
+    """The data fields of ``lengths`` cut from their concatenation."""
+    ends = np.cumsum(lengths).tolist()
+    return [bytes(joined[start:end]) for start, end in zip([0, *ends[:-1]], ends, strict=True)]
+
+
+def _put_hex(columns: np.ndarray, lengths: np.ndarray, joined: bytes | bytearray) -> None:
+    """Row i of ``columns`` (2 x the longest length wide): the hex digits of frame i's
+    data (``lengths[i]`` bytes of ``joined``, in order), NUL after them."""
     digits = np.zeros((len(lengths), columns.shape[1] // 2), np.uint16)
     digits[np.take(_PRESENT[:, :digits.shape[1]], lengths, axis=0)] = np.frombuffer(
-        binascii.hexlify(b"".join(datas)).upper(), np.uint16)  # a pair a byte, in order
+        binascii.hexlify(joined).upper(), np.uint16)  # a pair a byte, in order
     columns.view(np.uint16)[...] = digits
 
 

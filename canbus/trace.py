@@ -31,6 +31,7 @@ import importlib.util
 import os
 import threading
 import time
+from array import array
 from pathlib import Path
 from typing import Any
 
@@ -129,26 +130,38 @@ class CandumpWriter(can.CanutilsLogWriter):
     Timestamps never go backwards (candump order). Extended, remote, FD and
     error frames are written as python-can's own writer writes them.
 
-    Classic data frames are held and written in batches (about 0.5 us a frame
+    Classic data frames are held and written in batches (about 0.3 us a frame
     instead of 0.8 for a line at a time): when :data:`PENDING_FRAMES` are held,
     on :meth:`write_pending` (a :class:`TraceWriter` calls it on every flush) and
-    on ``stop``; the file's bytes are the same.
+    on ``stop``; the file's bytes are the same. A frame is held as its time,
+    length and ID and its data bytes copied into flat arrays, not as the
+    objects it came in: the batch then reads them without chasing one object
+    (long out of the cache) a frame. ``write_frame`` is called by one thread at
+    a time (a port holds its lock, a ``can.Notifier`` its own);
+    ``write_pending`` may run in any thread meanwhile.
     """
 
     def __init__(self, file: Any, channel: str = "can0", epoch: int = 0,
                  append: bool = False) -> None:
-        self._format = formatter(channel).lines  # ValueError for a NUL in the name
+        self._format = formatter(channel).joined_lines  # ValueError for a NUL in the name
         super().__init__(file, channel=channel, append=append)
         self._epoch_us = int(epoch) * 1_000_000
         self._last_us = -1
-        self._pending: list[float | int | bytes | bytearray] = []  # time, ID, data, ...
+        # the held frames, appended in this order (the IDs last: their count is the
+        # number of whole frames, whatever another thread appends meanwhile)
+        self._stamps = array("d")
+        self._data = bytearray()  # every held frame's data bytes, in order
+        self._lengths: list[int] = []
+        self._ids: list[int] = []
+        self._hold = (self._stamps.append, self._data.extend, self._lengths.append,
+                      self._ids.append)
         self._written = 0
         self._batch_lock = threading.Lock()  # one batch at a time, in order
 
     @property
     def frames(self) -> int:
         """Frames written so far (held ones included)."""
-        return self._written + len(self._pending) // 3
+        return self._written + len(self._ids)
 
     def on_message_received(self, msg: can.Message) -> None:
         """python-can Listener entry: write one received or sent message."""
@@ -161,30 +174,36 @@ class CandumpWriter(can.CanutilsLogWriter):
                     rx: bool = True) -> None:
         """Write a classic 11-bit data frame (the port's fast path; ``rx`` is not written).
 
-        The line is formatted with the frame's batch: ``data`` must not change
-        afterwards (a frame's data never does once sent or received).
+        ``data`` is copied: the caller may reuse it.
         """
-        pending = self._pending
-        pending += (timestamp, arbitration_id, data)  # flat: nothing to unzip per batch
-        if len(pending) >= 3 * PENDING_FRAMES:
+        stamp, extend, length, identifier = self._hold
+        stamp(timestamp)
+        extend(data)
+        length(len(data))
+        identifier(arbitration_id)
+        if len(self._ids) >= PENDING_FRAMES:
             self.write_pending()
 
     def write_pending(self) -> None:
         """Format the frames held so far and hand their text to the file (any thread)."""
         with self._batch_lock:
-            pending = self._pending
-            n = len(pending)  # a frame another thread adds meanwhile stays held
+            n = len(self._ids)  # a frame another thread adds meanwhile stays held
             if not n:
                 return
-            self.file.write(self._format(self._microseconds(pending[0:n:3]),
-                                         pending[1:n:3], pending[2:n:3]))
-            self._written += n // 3
-            del pending[:n]
+            stamps = self._stamps[:n]
+            ids = np.fromiter(self._ids, np.int64, n)
+            lengths = np.fromiter(self._lengths, np.int64, n)
+            size = int(lengths.sum())
+            data = self._data[:size]
+            for held, taken in ((self._stamps, n), (self._lengths, n), (self._ids, n),
+                                (self._data, size)):
+                del held[:taken]
+            self.file.write(self._format(self._microseconds(stamps), ids, lengths, data))
+            self._written += n
 
-    def _microseconds(self, stamps: list[float]) -> np.ndarray:
+    def _microseconds(self, stamps: array[float]) -> np.ndarray:
         """Integer-microsecond trace times (``round(t * 1e6)`` + epoch), never going back."""
-        scaled = np.fromiter(stamps, np.float64, len(stamps))
-        scaled *= 1e6
+        scaled = np.frombuffer(stamps, np.float64) * 1e6
         us = np.rint(scaled, out=scaled).astype(np.int64)
         us += self._epoch_us
         if us[0] < self._last_us:

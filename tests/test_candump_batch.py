@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import random
+import sys
+import threading
 
 import can
 import numpy as np
@@ -87,6 +89,56 @@ def test_writer_batches_hold_order_and_clamping(tmp_path, monkeypatch, epoch) ->
     assert writer.frames == 53  # held ones counted
     writer.stop()
     assert path.read_text() == _reference(stamps, epoch, "can1", frames)
+
+
+def test_a_batch_taken_while_frames_are_written_loses_none(tmp_path, monkeypatch) -> None:
+    """write_pending in another thread while frames are held: every frame once, in order,
+    each with its own time, ID and data (the time, data and length are held before the ID
+    that makes the frame count)."""
+    monkeypatch.setattr(trace_module, "PENDING_FRAMES", 10**9)  # only the other thread writes
+    rng = random.Random(5)
+    frames = [(k * 65e-6, rng.randrange(0x800), bytes(rng.randrange(256)
+                                                   for _ in range(rng.randrange(9))))
+              for k in range(20_000)]
+    path = tmp_path / "t.log"
+    writer = CandumpWriter(path, channel="can0", epoch=SIM_EPOCH)
+    done = threading.Event()
+    failures: list[BaseException] = []
+    batches = [0]
+
+    def take_batches() -> None:
+        try:
+            while not done.is_set():
+                writer.write_pending()
+                batches[0] += 1
+        except BaseException as exc:  # reported by the asserts below
+            failures.append(exc)
+
+    taker = threading.Thread(target=take_batches)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads often: inside write_frame too
+    taker.start()
+    try:
+        for ts, fid, data in frames:
+            writer.write_frame(ts, fid, data)
+    finally:
+        done.set()
+        taker.join()
+        sys.setswitchinterval(interval)
+    writer.stop()
+    assert not failures
+    assert batches[0] > 10  # the frames were taken in many batches
+    assert path.read_text() == _reference([t for t, _, _ in frames], SIM_EPOCH, "can0",
+                                          [(f, d) for _, f, d in frames])
+
+
+def test_the_data_is_copied_when_held(tmp_path) -> None:
+    path = tmp_path / "t.log"
+    data = bytearray(b"\x01\x02")
+    with CandumpWriter(path) as writer:
+        writer.write_frame(0.5, 0x181, data)
+        data[0] = 0xFF  # the caller reuses its buffer
+    assert path.read_text() == "(0.500000) can0 181#0102\n"
 
 
 def test_other_frames_come_after_the_held_ones(tmp_path) -> None:
