@@ -48,11 +48,11 @@ times, and tools such as log2asc treat a 0 s timestamp as 'not started yet'."""
 CANDUMP = ".log"
 FLUSH_INTERVAL = 0.05
 """Seconds of wall time a text trace may stay in memory before it is written out."""
-PENDING_FRAMES = 4096
-"""Frames a candump trace holds at most before it formats and writes them (about 140 kB
-of text; in a lockstep run the 50 ms flush comes about as often). Within a full run a
-batch's numpy passes find cold caches: 4096-frame batches cost 0.6-0.9 us a frame,
-1024-frame ones 0.9-1.1."""
+PENDING_FRAMES = 16384
+"""Frames a candump trace holds at most before it formats and writes them (about 0.7 MB
+of text, 0.5 MB held). A lockstep run's 50 ms flush comes first (after about 5500
+frames), so each flush is one batch: a batch costs about 0.1 ms plus 0.12 us a frame
+(cold caches, as within a run)."""
 NO_GZIP = frozenset({".blf", ".db", ".mf4"})
 """Formats python-can cannot write gzip-compressed."""
 
@@ -130,7 +130,7 @@ class CandumpWriter(can.CanutilsLogWriter):
     Timestamps never go backwards (candump order). Extended, remote, FD and
     error frames are written as python-can's own writer writes them.
 
-    Classic data frames are held and written in batches (about 0.3 us a frame
+    Classic data frames are held and written in batches (about 0.2 us a frame
     instead of 0.8 for a line at a time): when :data:`PENDING_FRAMES` are held,
     on :meth:`write_pending` (a :class:`TraceWriter` calls it on every flush) and
     on ``stop``; the file's bytes are the same. A frame is held as its time,
