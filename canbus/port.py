@@ -94,7 +94,8 @@ class ForeignFrame:
     signals: Mapping[str, float] | None  # decoded, when the data decodes
 
 
-_UNKNOWN = ("", None, 0.0, False, [0])
+_RxEntry = tuple[str, Any, float, bool, bool, list[int]]  # name, decode, wire, SYNC?, own?, n
+_UNKNOWN: _RxEntry = ("", None, 0.0, False, False, [0])
 _TxEntry = tuple[int, Callable[[Mapping[str, Any]], bytes], bool, list[int]]
 _new_frame = tuple.__new__  # Frame(...) without the NamedTuple's Python-level __new__
 _Message = can.Message
@@ -177,10 +178,11 @@ class CanPort:
         self._ledger_order: deque[tuple[int, tuple[int, bytes]]] = deque()
         self._ledger_seq = 0
         self._tx: dict[str, _TxEntry] = {}  # per message: id, encoder, SYNC?, count
-        self._rx: dict[int, tuple[str, Any, float, bool, list[int]]] = {}  # counter in [4]
+        self._rx: dict[int, _RxEntry] = {}  # per CAN ID received (see _rx_entry)
         self._sync_id = codec.frame_id(dbc.SYNC) if dbc.SYNC in {
             m.name for m in codec.db.messages} else -1
-        self._received = 0  # frames taken from the bus (echoes of own frames excepted)
+        self._odd_frames = 0  # not classic data frames (each frame taken from the bus is
+        # counted once: odd, unknown, undecodable, foreign or decoded; see ``stats``)
         self._unknown = 0
         self._undecodable = 0
         self._echoes = 0
@@ -253,12 +255,14 @@ class CanPort:
         by_name = {name: n for name, (_, _, _, (n,)) in self._tx.items() if n}
         sent = sum(by_name.values())
         decoded = 0
-        for name, _, _, _, (n,) in self._rx.values():
+        for name, _, _, _, _, (n,) in self._rx.values():
             if n:
                 by_name[name] = by_name.get(name, 0) + n
                 decoded += n
         bits = sum(n * frame_bits(self.codec.dlc(name)) for name, n in by_name.items())
-        return PortStats(sent=sent, received=self._received, unknown=self._unknown,
+        received = (decoded + self._odd_frames + self._unknown + self._undecodable
+                    + self.foreign_total)  # echoes of own frames excepted
+        return PortStats(sent=sent, received=received, unknown=self._unknown,
                          undecodable=self._undecodable, bits=bits, by_name=by_name,
                          foreign=dict(self._foreign), malformed=dict(self._malformed),
                          echoes=self._echoes, short=dict(self._short))
@@ -270,7 +274,7 @@ class CanPort:
         IDs the port sends are claimed as they are first sent.
         """
         for name in names:
-            self._own_ids.add(self.codec.frame_id(name))
+            self._make_own(self.codec.frame_id(name))
 
     def claim_sender(self, node: str) -> None:
         """Claim every message the DBC lists as sent by ``node`` (e.g. ``CONTROLLER``)."""
@@ -289,16 +293,27 @@ class CanPort:
         self._raw |= names
         for fid, entry in list(self._rx.items()):
             if entry[0] in names:
-                del self._rx[fid]  # rebuilt on the next frame of that ID
+                self._rx_entry(fid, entry[-1])
 
     def _tx_entry(self, name: str) -> _TxEntry:
         fid = self.codec.frame_id(name)
         entry = (fid, self.codec.encoder(name), fid == self._sync_id, [0])
         self._tx[name] = entry
-        self._own_ids.add(fid)
+        self._make_own(fid)
         return entry
 
-    def _rx_entry(self, fid: int) -> tuple[str, Any, float, bool, list[int]]:
+    def _make_own(self, fid: int) -> None:
+        """``fid`` is one of this node's own IDs from now on (its receive entry says so)."""
+        self._own_ids.add(fid)
+        entry = self._rx.get(fid)
+        if entry is not None and entry is not _UNKNOWN:
+            self._rx_entry(fid, entry[-1])
+
+    def _rx_entry(self, fid: int, counter: list[int] | None = None) -> _RxEntry:
+        """What a received frame of ``fid`` needs, looked up once: its message name, its
+        decoder (None: an unknown ID), wire time, whether it is the SYNC and an own ID,
+        and the count of its frames decoded (``counter``: the count so far when the
+        entry is rebuilt after ``claim`` or ``deliver_raw``)."""
         found = self.codec.decoder(fid)
         if found is None:
             entry = _UNKNOWN
@@ -307,7 +322,8 @@ class CanPort:
             if name in self._raw:
                 decode = _raw_decoder(self.codec.dlc(name))
             entry = (name, decode, frame_bits(self.codec.dlc(name)) / self.bitrate,
-                     fid == self._sync_id, [0])
+                     fid == self._sync_id, fid in self._own_ids,
+                     [0] if counter is None else counter)
         self._rx[fid] = entry
         return entry
 
@@ -476,6 +492,7 @@ class CanPort:
     def _odd(self, msg: can.Message) -> None:
         """Count and trace a frame that is not a classic 11-bit data frame."""
         reason = frame_problem(msg) or "not a classic data frame"
+        self._odd_frames += 1
         self._malformed[(msg.arbitration_id, reason)] += 1
         ts = self._stamp(msg, frame_bits(min(len(msg.data), 8)) / self.bitrate)
         if self._trace is not None:
@@ -497,8 +514,11 @@ class CanPort:
         return False
 
     def _decode(self, msg: can.Message) -> Frame | None:
-        """Stamp, trace, count and decode one received message (None: not a frame of ours)."""
-        self._received += 1
+        """Stamp, trace, count and decode one received message (None: not a frame of ours).
+
+        Counts it once, as odd, unknown, undecodable, foreign or decoded (its message's
+        counter): ``stats.received`` is their sum.
+        """
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
             self._odd(msg)
             return None
@@ -506,7 +526,7 @@ class CanPort:
         entry = self._rx.get(fid)
         if entry is None:
             entry = self._rx_entry(fid)
-        name, decode, wire, is_sync, counter = entry
+        name, decode, wire, is_sync, own, counter = entry
         data = msg.data
         if self.simulated:  # the lockstep clock, inlined: the hot path of every frame
             if decode is None:  # an unknown ID: its wire time from its data
@@ -533,12 +553,12 @@ class CanPort:
         try:
             signals = decode(data)
         except Exception:
-            if fid in self._own_ids:
+            if own:
                 self._foreign_frame(fid, name, bytes(data), ts, None)
             else:
                 self._reject(fid, name, data)
             return None
-        if fid in self._own_ids:
+        if own:
             self._foreign_frame(fid, name, bytes(data), ts, signals)
             return None
         counter[0] += 1

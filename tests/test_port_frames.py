@@ -139,3 +139,43 @@ async def test_serve_peer_answers_a_wait_without_a_round_of_the_event_loop(pair)
     assert await port.recv(0.01) is None
     assert rounds > start
     counter.cancel()
+
+
+def test_an_id_claimed_after_its_frames_were_decoded_is_own_from_then_on(pair) -> None:
+    """The receive entry caches whether an ID is own: claiming it (or sending on it, or
+    taking it raw) rebuilds the entry, and the frames decoded before stay counted."""
+    port, other = pair
+    imu = CODEC.encode("IMU_GYRO", {"GyroX": 0.1, "GyroY": 0.2, "GyroZ": 0.3})
+    rpdo = CODEC.encode("RPDO1_1", {"Controlword": 15, "VoltageCommand": 1.0})
+    send(other, 0x28A, imu)
+    send(other, 0x201, rpdo)
+    assert [port.recv_nowait().name for _ in range(2)] == ["IMU_GYRO", "RPDO1_1"]
+    port.claim(["IMU_GYRO"])
+    port.send("RPDO1_1", {"Controlword": 15, "VoltageCommand": 1.0})  # own by sending
+    port.deliver_raw(["IMU_GYRO"])
+    send(other, 0x28A, imu)
+    send(other, 0x201, rpdo)
+    assert [port.recv_nowait(), port.recv_nowait()] == [None, None]  # each foreign
+    assert port.foreign_total == 2
+    assert [(f.frame_id, f.name) for f in port.foreign_frames] == [
+        (0x28A, "IMU_GYRO"), (0x201, "RPDO1_1")]
+    assert port.foreign_frames[0].signals == imu  # taken raw: its bytes
+    st = port.stats
+    assert st.by_name == {"IMU_GYRO": 1, "RPDO1_1": 2}  # 1 received + 1 sent
+    assert st.foreign == {0x28A: 1, 0x201: 1} and st.received == 4
+
+
+def test_every_frame_taken_from_the_bus_is_received_once_whatever_it_is(pair) -> None:
+    """``stats.received`` sums the outcomes: odd, unknown ID, undecodable, foreign, decoded."""
+    port, other = pair
+    port.claim(["RPDO1_1"])
+    other.send(can.Message(arbitration_id=0x1ABCDE, data=b"\x01", is_extended_id=True))
+    send(other, 0x7EE, b"\x01")  # no message of that ID
+    send(other, 0x181, b"\x01")  # TPDO1_1, short
+    send(other, 0x201, bytes(4))  # RPDO1_1: own, from someone else
+    send(other, 0x080, b"\x01")  # SYNC
+    taken = [port.recv_nowait() for _ in range(5)]
+    assert [f.name for f in taken if f is not None] == ["SYNC"]
+    st = port.stats
+    assert (st.received, st.unknown, st.undecodable, port.foreign_total) == (5, 1, 1, 1)
+    assert st.by_name == {"SYNC": 1}
