@@ -89,6 +89,15 @@ def _raw_expr(sig: SignalLayout, v: str) -> str:
     return f"_round(({v} - {sig.offset!r}) / {sig.scale!r})"
 
 
+def _saturate(value: float, low: float, high: float, signal: str) -> float:
+    """A value outside [low, high]: the limit it passed; NaN (neither): ValueError."""
+    if value < low:
+        return low
+    if value > high:
+        return high
+    raise ValueError(f"{signal}: cannot encode NaN")
+
+
 def _integer_raw(value: float, scale: int, offset: int) -> int:
     quotient, remainder = divmod(value - offset, scale)
     return round(quotient if remainder == 0 else (value - offset) / scale)
@@ -150,12 +159,10 @@ def make_encoder(name: str, sigs: list[SignalLayout], length: int,
         if sig.name in labelled:
             body += [f"    if isinstance({v}, str):",
                      f"        {v} = choice({sig.name!r}, {v})"]
-        body += [f"    if {v} < {sig.low!r}:",
-                 f"        {v} = {sig.low!r}",
-                 f"    elif {v} > {sig.high!r}:",
-                 f"        {v} = {sig.high!r}",
-                 f"    elif {v} != {v}:",
-                 f"        raise ValueError({f'{name}.{sig.name}: cannot encode NaN'!r})"]
+        # in range: two comparisons; out of it (NaN too): _saturate says what then
+        body += [f"    if not ({v} >= {sig.low!r} and {v} <= {sig.high!r}):",
+                 f"        {v} = _saturate({v}, {sig.low!r}, {sig.high!r}, "
+                 f"{f'{name}.{sig.name}'!r})"]
     raws = [_raw_expr(sig, f"v{i}") for i, sig in enumerate(order)]
     if fmt is not None:
         body.append(f"    return _pack({', '.join(raws)})")
@@ -185,7 +192,7 @@ def make_encoder(name: str, sigs: list[SignalLayout], length: int,
                   + "\n    except KeyError:\n        _explain_missing(values)\n        raise"
                   + "\n    except TypeError:\n        _explain_label(values)\n        raise\n")
     namespace: dict[str, Any] = {"choice": choice, "_round": round, "_integer_raw": _integer_raw,
-                                 "_explain_missing": explain_missing,
+                                 "_saturate": _saturate, "_explain_missing": explain_missing,
                                  "_explain_label": explain_label}
     if fmt is not None:
         namespace["_pack"] = struct.Struct(fmt).pack
