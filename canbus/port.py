@@ -348,8 +348,9 @@ class CanPort:
 
         Returns the frame's time stamp (simulated time, or the wall clock).
         """
-        entry = self._tx.get(name)
-        if entry is None:
+        try:
+            entry = self._tx[name]
+        except KeyError:  # the first frame of that message
             entry = self._tx_entry(name)
         if self._threadsafe or self.peers:
             return self._transmit(entry, entry[1](values))
@@ -357,8 +358,9 @@ class CanPort:
 
     def send_data(self, name: str, data: bytes) -> float:
         """Put a frame a node packed itself on the bus, under its DBC message's ID."""
-        entry = self._tx.get(name)
-        if entry is None:
+        try:
+            entry = self._tx[name]
+        except KeyError:  # the first frame of that message
             entry = self._tx_entry(name)
         if self._threadsafe or self.peers:
             return self._transmit(entry, data)
@@ -523,8 +525,9 @@ class CanPort:
             self._odd(msg)
             return None
         fid = msg.arbitration_id
-        entry = self._rx.get(fid)
-        if entry is None:
+        try:
+            entry = self._rx[fid]
+        except KeyError:  # the first frame of that ID
             entry = self._rx_entry(fid)
         name, decode, wire, is_sync, own, counter = entry
         data = msg.data
