@@ -167,8 +167,8 @@ class CandumpWriter(can.CanutilsLogWriter):
         """python-can Listener entry: write one received or sent message."""
         if msg.is_extended_id or msg.is_remote_frame or msg.is_fd or msg.is_error_frame:
             self._write_other(msg)
-        else:
-            self.write_frame(msg.timestamp, msg.arbitration_id, msg.data)
+        else:  # no timestamp: 0, then never before the last one (as python-can's writer)
+            self.write_frame(msg.timestamp or 0.0, msg.arbitration_id, msg.data)
 
     def write_frame(self, timestamp: float, arbitration_id: int, data: bytes | bytearray,
                     rx: bool = True) -> None:

@@ -132,6 +132,17 @@ def test_a_batch_taken_while_frames_are_written_loses_none(tmp_path, monkeypatch
                                           [(f, d) for _, f, d in frames])
 
 
+def test_a_message_without_a_timestamp_takes_the_last_one(tmp_path) -> None:
+    path = tmp_path / "t.log"
+    with CandumpWriter(path) as writer:
+        for ts in (None, 0.25, None):
+            msg = can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False)
+            msg.timestamp = ts
+            writer.on_message_received(msg)
+    assert path.read_text().splitlines() == [
+        "(0.000000) can0 181#01", "(0.250000) can0 181#01", "(0.250000) can0 181#01"]
+
+
 def test_the_data_is_copied_when_held(tmp_path) -> None:
     path = tmp_path / "t.log"
     data = bytearray(b"\x01\x02")
