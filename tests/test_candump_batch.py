@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import random
+import sys
+import threading
 
 import can
 import numpy as np
 import pytest
 
 from canbus import trace as trace_module
-from canbus.candump_text import candump_line, candump_lines
+from canbus.candump_text import CandumpFormatter, candump_line, candump_lines, formatter
 from canbus.trace import SIM_EPOCH, CandumpWriter, TraceWriter
 
 
@@ -33,6 +35,30 @@ def test_batch_text_is_the_line_at_a_time_text(channel) -> None:
         got = candump_lines(us, [f for _, f, _ in frames], [d for _, _, d in frames], channel)
         assert got == want
     assert candump_lines(np.array([], np.int64), [], [], channel) == ""
+
+
+def test_batch_text_outside_the_table_is_the_line_at_a_time_text() -> None:
+    """An ID of 0x800 or more (a malformed 11-bit frame) and data over 64 bytes: the
+    reference lines; a batch of empty data fields: no hex columns at all."""
+    us = np.array([1_700_000_000_000_001, 1_700_000_000_999_999, 1_700_000_001_000_000])
+    for ids, datas in (([0x1234, 0x7FF, 0], [b"\x01", b"", b"\xff" * 8]),
+                       ([0x181, 0x182, 0x183], [b"\x01", bytes(range(200)) * 2, b""]),
+                       ([0x181, 0x182, 0x183], [b"", b"", bytearray()])):
+        want = "".join(candump_line(u, i, d, "can0")
+                       for u, i, d in zip(us.tolist(), ids, datas, strict=True))
+        assert candump_lines(us, ids, datas, "can0") == want
+
+
+def test_formatter_is_made_once_a_channel_and_cannot_change() -> None:
+    """The writers of one channel share one formatter: its tables must be read-only."""
+    assert formatter("can7") is formatter("can7")
+    assert formatter("can7") is not formatter("can8")
+    with pytest.raises(ValueError, match="read-only"):
+        formatter("can7")._prefixes[0x181] = formatter("can7")._prefixes[0x182]
+    fresh = CandumpFormatter("can7")
+    us = np.arange(3, dtype=np.int64) * 65
+    assert fresh.lines(us, [1, 2, 3], [b"a", b"b", b"c"]) == formatter("can7").lines(
+        us, [1, 2, 3], [b"a", b"b", b"c"])
 
 
 def _reference(stamps: list[float], epoch: int, channel: str, frames) -> str:
@@ -63,6 +89,67 @@ def test_writer_batches_hold_order_and_clamping(tmp_path, monkeypatch, epoch) ->
     assert writer.frames == 53  # held ones counted
     writer.stop()
     assert path.read_text() == _reference(stamps, epoch, "can1", frames)
+
+
+def test_a_batch_taken_while_frames_are_written_loses_none(tmp_path, monkeypatch) -> None:
+    """write_pending in another thread while frames are held: every frame once, in order,
+    each with its own time, ID and data (the time, data and length are held before the ID
+    that makes the frame count)."""
+    monkeypatch.setattr(trace_module, "PENDING_FRAMES", 10**9)  # only the other thread writes
+    rng = random.Random(5)
+    frames = [(k * 65e-6, rng.randrange(0x800), bytes(rng.randrange(256)
+                                                   for _ in range(rng.randrange(9))))
+              for k in range(20_000)]
+    path = tmp_path / "t.log"
+    writer = CandumpWriter(path, channel="can0", epoch=SIM_EPOCH)
+    done = threading.Event()
+    failures: list[BaseException] = []
+    batches = [0]
+
+    def take_batches() -> None:
+        try:
+            while not done.is_set():
+                writer.write_pending()
+                batches[0] += 1
+        except BaseException as exc:  # reported by the asserts below
+            failures.append(exc)
+
+    taker = threading.Thread(target=take_batches)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads often: inside write_frame too
+    taker.start()
+    try:
+        for ts, fid, data in frames:
+            writer.write_frame(ts, fid, data)
+    finally:
+        done.set()
+        taker.join()
+        sys.setswitchinterval(interval)
+    writer.stop()
+    assert not failures
+    assert batches[0] > 10  # the frames were taken in many batches
+    assert path.read_text() == _reference([t for t, _, _ in frames], SIM_EPOCH, "can0",
+                                          [(f, d) for _, f, d in frames])
+
+
+def test_a_message_without_a_timestamp_takes_the_last_one(tmp_path) -> None:
+    path = tmp_path / "t.log"
+    with CandumpWriter(path) as writer:
+        for ts in (None, 0.25, None):
+            msg = can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False)
+            msg.timestamp = ts
+            writer.on_message_received(msg)
+    assert path.read_text().splitlines() == [
+        "(0.000000) can0 181#01", "(0.250000) can0 181#01", "(0.250000) can0 181#01"]
+
+
+def test_the_data_is_copied_when_held(tmp_path) -> None:
+    path = tmp_path / "t.log"
+    data = bytearray(b"\x01\x02")
+    with CandumpWriter(path) as writer:
+        writer.write_frame(0.5, 0x181, data)
+        data[0] = 0xFF  # the caller reuses its buffer
+    assert path.read_text() == "(0.500000) can0 181#0102\n"
 
 
 def test_other_frames_come_after_the_held_ones(tmp_path) -> None:
