@@ -38,6 +38,23 @@ from controllers.trajectory import desired_trajectory
 from controllers.wheel_law import WheelController
 
 MODES = ("lockstep", "realtime")
+START_STOP_ROWS = 64
+"""Log rows allowed for beyond the control cycles (start-up and safe stop; more just grow)."""
+
+
+def _column_runs(index: list[int]) -> tuple[tuple[int, int, int], ...]:
+    """(first wanted, first source, count) of each run of consecutive source columns."""
+    runs: list[list[int]] = []
+    for k, col in enumerate(index):
+        if runs and col == runs[-1][1] + runs[-1][2]:
+            runs[-1][2] += 1
+        else:
+            runs.append([k, col, 1])
+    return tuple((a, b, n) for a, b, n in runs)
+
+
+_CONTROL_RUNS = _column_runs([CONTROL_LOG_COLUMNS.index(c) for c in CONTROL_COLUMNS])
+"""CONTROL_COLUMNS in the controller's log, as runs of adjacent columns (slices to copy)."""
 
 
 @dataclass
@@ -81,25 +98,32 @@ def _last_rows(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     return np.where(found, order[np.maximum(pos, 0)], -1)
 
 
+def _rows(index: np.ndarray) -> np.ndarray | slice:
+    """Row indices as a slice when they are consecutive (a view, not a gathered copy)."""
+    n = len(index)
+    if n and index[-1] - index[0] == n - 1 and (n < 2 or bool(np.all(np.diff(index) == 1))):
+        return slice(int(index[0]), int(index[0]) + n)
+    return index
+
+
 def merge_truth(plant_log: Recorder, control_log: Recorder) -> Recorder:
     """Join plant truth and controller rows on the SYNC index; trajectory time as t.
 
     A SYNC index the plant recorded twice joins its last row; controller rows
-    without plant truth are left out.
+    without plant truth are left out. Read from the logs in place, written once.
     """
-    plant, control = plant_log.matrix(), control_log.matrix()
+    plant, control = plant_log.view(), control_log.view()
     last = _last_rows(plant[:, 0].astype(np.int64), control[:, 0].astype(np.int64))
     rows_c = np.flatnonzero(last >= 0)
-    rows_p = last[rows_c]
-    idx = [CONTROL_LOG_COLUMNS.index(c) for c in CONTROL_COLUMNS]
+    take_c, take_p = _rows(rows_c), _rows(last[rows_c])
     n_plant = len(PLANT_COLUMNS)
     merged = np.empty((len(rows_c), n_plant + len(CONTROL_COLUMNS)))
-    merged[:, :n_plant] = plant[rows_p, 1:]
-    merged[:, 0] = control[rows_c, 1]  # trajectory time
-    merged[:, n_plant:] = control[np.ix_(rows_c, idx)]
-    out = Recorder(PLANT_COLUMNS + CONTROL_COLUMNS)
-    out.rows = merged
-    return out
+    merged[:, :n_plant] = plant[take_p, 1:]
+    merged[:, 0] = control[take_c, 1]  # trajectory time
+    picked = control[take_c]
+    for first, source, count in _CONTROL_RUNS:
+        merged[:, n_plant + first:n_plant + first + count] = picked[:, source:source + count]
+    return Recorder.adopt(PLANT_COLUMNS + CONTROL_COLUMNS, merged)
 
 
 def bus_metrics(control_log: Recorder) -> dict[str, Any]:
@@ -221,6 +245,8 @@ async def _run_pair(scenario: Scenario, letter: str, settings: BusSettings, mode
     node = make_controller(scenario, letter, ctrl_port, mode, estimator, control_log.add,
                            progress, node_config)
     box["node"], box["port"] = node, ctrl_port
+    for log in (plant_log, control_log):  # the run's rows, allocated once
+        log.expect(node.n_cycles + START_STOP_ROWS)
     robot_node = RobotNode(robot, robot_port)
     if not simulated:  # one event loop: a frame sent wakes the other node at once
         ctrl_port.peers.append(robot_port)

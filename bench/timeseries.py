@@ -59,6 +59,10 @@ class Recorder:
             grown[:self._n] = self._data[:self._n]
             self._data = grown
 
+    def expect(self, rows: int) -> None:
+        """Make room for ``rows`` rows in all now (a run that knows its length grows no copies)."""
+        self._room(rows - self._n)
+
     def add(self, row: Iterable[float]) -> None:
         """Append one row (as many values as columns; an array row is copied as it is)."""
         values = row if isinstance(row, _SEQUENCES) else list(row)
@@ -95,6 +99,23 @@ class Recorder:
     def matrix(self) -> np.ndarray:
         """All rows as one (rows, columns) float array (a copy)."""
         return self._data[:self._n].copy()
+
+    def view(self) -> np.ndarray:
+        """All rows as a read-only (rows, columns) view, no copy: valid until the next add."""
+        rows = self._data[:self._n]
+        rows.flags.writeable = False
+        return rows
+
+    @classmethod
+    def adopt(cls, columns: Sequence[str], data: np.ndarray) -> Recorder:
+        """A recorder holding ``data`` (a float64 (rows, columns) array it takes, no copy)."""
+        if data.dtype != np.float64 or data.ndim != 2 or data.shape[1] != len(columns):
+            raise ValueError(f"adopt needs a float64 array of (rows, {len(columns)}), "
+                             f"got {data.dtype} {data.shape}")
+        out = cls(columns, capacity=1)
+        if len(data):
+            out._data, out._n = data, len(data)
+        return out
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Column name -> numpy array (copies of the recorded values)."""

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import can
+import numpy as np
 import pytest
 
 import dbc
@@ -308,6 +309,33 @@ def test_merge_truth_joins_each_control_row_with_the_last_plant_row_of_its_sync(
     assert merged[PLANT_COLUMNS[1]].tolist() == [1.0, 3.0, 5.0, 4.0]  # the last row of SYNC 1
     assert merged[CONTROL_COLUMNS[0]].tolist() == [0.0, 10.0, 20.0, 30.0]
     assert len(merge_truth(Recorder(["sync", *PLANT_COLUMNS]), control)) == 0
+
+
+def test_merge_truth_equals_a_row_by_row_join() -> None:
+    """The merge (slices where rows are consecutive, gathers elsewhere) is the plain join."""
+    from bench.can_run import merge_truth
+    from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
+    from controllers.node import CONTROL_LOG_COLUMNS
+
+    rng = np.random.default_rng(3)
+    for plant_syncs, control_syncs in (
+            (range(50), range(50)),  # a whole run: every row consecutive
+            (range(3, 60), range(50)),  # control rows before the plant's first
+            ([0, 1, 2, 2, 3, 5, 4, 6], [0, 1, 2, 3, 4, 5, 6, 7]),  # repeats, out of order
+            ([4, 5, 6], [6, 5, 4])):
+        plant = Recorder(["sync", *PLANT_COLUMNS])
+        for k in plant_syncs:
+            plant.add([k, *rng.normal(size=len(PLANT_COLUMNS))])
+        control = Recorder(CONTROL_LOG_COLUMNS)
+        for k in control_syncs:
+            control.add([k, *rng.normal(size=len(CONTROL_LOG_COLUMNS) - 1)])
+        truth = {int(r[0]): r[1:] for r in plant.rows}  # the last row of each SYNC wins
+        want = [[c[1], *truth[int(c[0])][1:],
+                 *(c[CONTROL_LOG_COLUMNS.index(n)] for n in CONTROL_COLUMNS)]
+                for c in control.rows if int(c[0]) in truth]
+        merged = merge_truth(plant, control)
+        assert merged.columns == PLANT_COLUMNS + CONTROL_COLUMNS
+        assert merged.rows == want
 
 
 def test_a_drained_queue_is_taken_as_frame_by_frame(short_scenario) -> None:

@@ -86,6 +86,34 @@ def test_recorder_grows_and_keeps_rows() -> None:
     assert len(rec) == 1 and rec.arrays()["a"].tolist() == [1.0]
 
 
+def test_recorder_expect_view_and_adopt() -> None:
+    """``expect`` allocates once and keeps rows; ``view`` is the rows read-only, no copy;
+    ``adopt`` takes an array as it is and checks its shape."""
+    rec = Recorder(["a", "b"], capacity=1)
+    rec.add([1.0, 2.0])
+    rec.expect(100)
+    data = rec._data
+    for i in range(99):
+        rec.add([i, -i])
+    assert rec._data is data and len(rec) == 100 and rec.rows[0] == [1.0, 2.0]
+    rec.expect(10)  # fewer than held: nothing changes
+    assert rec._data is data
+    v = rec.view()
+    assert v.shape == (100, 2) and np.shares_memory(v, data) and v[-1].tolist() == [98, -98]
+    with pytest.raises(ValueError):
+        v[0, 0] = 5.0
+    rec.add([7.0, 8.0])  # the recorder itself stays writable
+    assert rec.rows[-1] == [7.0, 8.0]
+    m = np.arange(6.0).reshape(3, 2)
+    adopted = Recorder.adopt(["a", "b"], m)
+    assert adopted._data is m and len(adopted) == 3
+    adopted.add([9.0, 9.0])  # grows like any recorder
+    assert adopted.rows == [[0, 1], [2, 3], [4, 5], [9, 9]]
+    assert len(Recorder.adopt(["a", "b"], np.empty((0, 2)))) == 0
+    with pytest.raises(ValueError):
+        Recorder.adopt(["a", "b", "c"], m)
+
+
 def test_recorder_csv_format(tmp_path) -> None:
     rec = Recorder(["t", "x"])
     rec.add([0.1, math.pi])
