@@ -35,8 +35,8 @@ import can
 import numpy as np
 
 import dbc
-from bench.plant.observe import N_OBSERVATION, N_RECORDED
-from bench.plant.plant import Plant
+from bench.plant.observe import N_OBSERVATION, N_RECORDED, O_I, O_OMEGA, O_THETA, O_U, O_X
+from bench.plant.plant import Plant, PlantSnapshot
 from bench.scenario import Scenario
 from bench.sensors import make_sensors
 from canbus.frame import Frame, RawFrame
@@ -252,7 +252,10 @@ class EmulatedRobot:
         return node.on_sdo(data, self.now())  # type: ignore[no-any-return]
 
     def _on_sync(self) -> list[Frame | RawFrame]:
-        """SYNC: the plant to this instant, every device samples and answers (one burst)."""
+        """SYNC: the plant to this instant, every device samples and answers (one burst).
+
+        The plant's observation is read as a list (no PlantSnapshot unless faults act).
+        """
         plant, lockstep = self.plant, self.clock is None
         t_target = self.syncs * self.Ts if lockstep else self.now()
         self.syncs += 1
@@ -260,23 +263,27 @@ class EmulatedRobot:
         if dt > 0:
             plant.step(self._demands(), dt)
         t = plant.t if lockstep else t_target
-        s = plant.snapshot(self._observation)
+        o = plant.observe(self._observation).tolist()
         out: list[Frame | RawFrame] = []
-        theta, current, faults = s.theta, s.current, self.faults
-        if faults is not None:  # what the drives' sensors read; the plant's next interval
+        faults = self.faults
+        if faults is None:
+            theta, current = o[O_THETA:O_THETA + 4], o[O_I:O_I + 4]
+        else:  # what the drives' sensors read; the plant's next interval
+            s = PlantSnapshot.from_observation(o)
             theta, current = faults.at_sync(self, t, s)
-        for dev, angle, amps, volts in zip(self.drives, theta, current, s.u, strict=True):
+        for dev, angle, amps, volts in zip(self.drives, theta, current, o[O_U:O_U + 4],
+                                           strict=True):
             dev.on_sync_into(out, t, angle, amps, volts)
             dev.tick_into(out, t)
-        accel, gyro, fix = self.sensor_models.measure(s)
+        accel, gyro, fix = self.sensor_models.measure_observation(o)
         if faults is not None:
             accel, gyro, fix = faults.sensed(t, accel, gyro, fix)
             out += faults.after_sync(self, t, s)
         out += self.imu.on_sync(accel, gyro)
         if fix is not None:  # a GNSS fix is due at 10 Hz
             out += self.gnss.on_sync(fix)
-        if self.ref is not None:
-            out += self.ref.on_sync(s.X, s.Y, s.psi, s.vx, s.vy, s.Omega)
+        if self.ref is not None:  # X, Y, psi, vx, vy, Omega
+            out += self.ref.on_sync(*o[O_X:O_OMEGA + 1])
         for sensor in self.sensors:
             sensor.tick_into(out, t)
         if self.record is not None:

@@ -9,11 +9,13 @@ use the same models and noise streams, built from the scenario's [imu] and
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from bench.plant.observe import O_AX, O_OMEGA, O_OMEGA_DOT, O_T
 from bench.plant.plant import PlantSnapshot
 from bench.scenario import Scenario
 from controllers.estimator import SensorSample
@@ -42,7 +44,7 @@ class SimulatedSensors:
         self.imu_cfg = imu if imu is not None else ImuConfig()
         self.gnss_cfg = gnss if gnss is not None else GnssConfig()
         self.imu_sampling = imu_sampling
-        self._prev: PlantSnapshot | None = None
+        self._prev: tuple[float, float, float, float] | None = None  # t, vx, vy, Omega
         self.com_x, self.com_y = com_x, com_y
         self.seed = seed
         imu_ss, gnss_ss = np.random.SeedSequence(seed).spawn(2)
@@ -66,18 +68,29 @@ class SimulatedSensors:
 
     def measure(self, snap: PlantSnapshot) -> tuple[Any, Any, GnssFix | None]:
         """This cycle's IMU sample (accel, gyro) and the GNSS fix if one is due, else None."""
-        prev, self._prev = self._prev, snap
-        dt = snap.t - prev.t if prev is not None else 0.0
+        return self.measure_motion(snap.t, snap.X, snap.Y, snap.psi, snap.vx, snap.vy,
+                                   snap.Omega, snap.ax, snap.ay, snap.Omega_dot)
+
+    def measure_observation(self, o: Sequence[float]) -> tuple[Any, Any, GnssFix | None]:
+        """``measure`` of a plant observation list (bench.plant.observe), no snapshot built
+        (the emulated robot, every SYNC)."""
+        return self.measure_motion(*o[O_T:O_OMEGA + 1], *o[O_AX:O_OMEGA_DOT + 1])
+
+    def measure_motion(self, t: float, X: float, Y: float, psi: float, vx: float, vy: float,
+                       Omega: float, ax: float, ay: float, Omega_dot: float
+                       ) -> tuple[Any, Any, GnssFix | None]:
+        """``measure`` of the plant's true pose, velocity (at A) and CoM acceleration at t."""
+        prev, self._prev = self._prev, (t, vx, vy, Omega)
+        dt = t - prev[0] if prev is not None else 0.0
         if self.imu_sampling == "mean" and prev is not None and dt > 0:
-            motion = interval_mean_motion(dt, prev.vx, prev.vy, prev.Omega, snap.vx, snap.vy,
-                                          snap.Omega, self.com_x, self.com_y)
+            motion = interval_mean_motion(dt, prev[1], prev[2], prev[3], vx, vy, Omega,
+                                          self.com_x, self.com_y)
         else:
-            motion = (snap.ax, snap.ay, snap.Omega, snap.Omega_dot)
+            motion = (ax, ay, Omega, Omega_dot)
         accel, gyro = self.imu.measure(*motion)
-        truth = (snap.X, snap.Y, snap.psi, snap.vx, snap.vy, snap.Omega)
-        if self.gnss.due(snap.t):
-            return accel, gyro, self.gnss.measure(snap.t, *truth)
-        self.gnss.observe(snap.t, *truth)
+        if self.gnss.due(t):
+            return accel, gyro, self.gnss.measure(t, X, Y, psi, vx, vy, Omega)
+        self.gnss.observe(t, X, Y, psi, vx, vy, Omega)
         return accel, gyro, None
 
     def __call__(self, snap: PlantSnapshot, sample: SensorSample) -> SensorSample:

@@ -87,3 +87,26 @@ def test_call_carries_every_other_field_over(sc) -> None:
         if f.name not in sensor_fields:
             assert getattr(second, f.name) == getattr(sample, f.name), f.name
     assert second.imu_accel != sample.imu_accel and second.imu_gyro != sample.imu_gyro
+
+
+@pytest.mark.parametrize("sampling", ["mean", "instant"])
+def test_measuring_an_observation_list_equals_measuring_its_snapshot(sc, sampling) -> None:
+    """The robot's per-SYNC path (an observation list) gives what a snapshot gives, draw for
+    draw: same IMU samples, same GNSS fixes, same noise streams afterwards."""
+    from bench.plant.observe import N_OBSERVATION, O_T
+    from bench.plant.plant import PlantSnapshot
+
+    a = make_sensors(sc, imu_sampling=sampling)
+    b = make_sensors(sc, imu_sampling=sampling)
+    rng = np.random.default_rng(7)
+    fixes = 0
+    for k in range(120):  # 0.6 s: GNSS fixes at 10 Hz among them
+        o = rng.normal(size=N_OBSERVATION).tolist()
+        o[O_T] = k * 0.005
+        got = a.measure_observation(o)
+        want = b.measure(PlantSnapshot.from_observation(o))
+        assert got == want
+        fixes += got[2] is not None
+    assert fixes >= 5
+    assert a.imu.rng.random() == b.imu.rng.random()
+    assert a.gnss.rng.random() == b.gnss.rng.random()
