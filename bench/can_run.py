@@ -128,7 +128,7 @@ def merge_truth(plant_log: Recorder, control_log: Recorder) -> Recorder:
 
 def bus_metrics(control_log: Recorder) -> dict[str, Any]:
     """Quality indexes from what the bus carried (controller's view, reference frames)."""
-    a = control_log.arrays()
+    a = control_log.column_views()
     cols = {"t": a["t"], "vx": a["vx_ref"], "vx_d": a["vx_d"], "Omega": a["Omega_ref"],
             "Omega_d": a["Omega_d"], "X": a["X_ref"], "Y": a["Y_ref"], "X_d": a["X_d"],
             "Y_d": a["Y_d"]}
@@ -347,7 +347,7 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
             stats = (port_summary(box["port"], node.sync_index * scenario.control.Ts)
                      if node is not None else {})
     merged = merge_truth(plant_log, control_log)
-    arrays = merged.arrays()
+    arrays = merged.column_views()
     metrics = quality_indexes(arrays) if len(merged) > 1 else {}
     if metrics:
         metrics["estimator"] = {"kind": type(estimator or IdealEstimator()).__name__,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -22,6 +23,15 @@ if TYPE_CHECKING:
     from controllers.ekf import EkfEstimator
 
 NEES_PROBABILITY = 0.95
+
+
+@lru_cache(maxsize=16)
+def chi2_bound(probability: float, dof: int) -> float:
+    """The chi-square quantile ``probability`` for ``dof`` degrees of freedom (scipy; once
+    per process and argument pair: about 0.15 ms a call)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(probability, dof))
 
 
 def estimator_metrics(cols: Mapping[str, np.ndarray], wheel_y: tuple[float, ...]
@@ -44,10 +54,8 @@ def estimator_metrics(cols: Mapping[str, np.ndarray], wheel_y: tuple[float, ...]
         "rmse_slip": [rms(ex - y * eo) for y in wheel_y],
     }
     nees = np.asarray(cols.get("nees3", np.full(len(ex), np.nan)), dtype=float)
-    from scipy.stats import chi2
-
     finite = np.isfinite(nees)
-    bound = float(chi2.ppf(NEES_PROBABILITY, 3))
+    bound = chi2_bound(NEES_PROBABILITY, 3)
     out["nees_in_bounds"] = float(np.mean(nees[finite] <= bound)) if finite.any() else None
     out["nees_bound"] = bound
     return out

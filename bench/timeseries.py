@@ -122,6 +122,12 @@ class Recorder:
         data = self._data[:self._n].copy()
         return {c: data[:, i] for i, c in enumerate(self.columns)}
 
+    def column_views(self) -> dict[str, np.ndarray]:
+        """Column name -> read-only view of the recorded values (no copy; valid until the
+        next add). The columns of :meth:`arrays` without copying the rows first."""
+        rows = self.view()
+        return {c: rows[:, i] for i, c in enumerate(self.columns)}
+
     def write_csv(self, path: str | Path) -> None:
         """Write all rows (header first), atomically; floats with full precision."""
         with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:

@@ -114,6 +114,20 @@ def test_recorder_expect_view_and_adopt() -> None:
         Recorder.adopt(["a", "b", "c"], m)
 
 
+def test_recorder_column_views_are_the_arrays_without_a_copy() -> None:
+    rec = Recorder(["a", "b"], capacity=1)
+    for i in range(5):
+        rec.add([i, 0.5 * i])
+    views, arrays = rec.column_views(), rec.arrays()
+    assert list(views) == list(arrays) == ["a", "b"]
+    for name in views:
+        assert views[name].tolist() == arrays[name].tolist()
+        assert views[name].strides == arrays[name].strides  # same layout: same reductions
+        assert np.shares_memory(views[name], rec._data)
+    with pytest.raises(ValueError):
+        views["a"][0] = 1.0
+
+
 def test_recorder_csv_format(tmp_path) -> None:
     rec = Recorder(["t", "x"])
     rec.add([0.1, math.pi])

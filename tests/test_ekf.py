@@ -373,3 +373,14 @@ def test_closed_loop_with_latency_dropout_and_outlier(scenario, closed_loop) -> 
     assert s["nees3_in_bounds"] >= 0.9
     ep_a = closed_loop["A"][0].metrics["e_p_max"]
     assert res.metrics["e_p_max"] < 0.5 * ep_a
+
+
+def test_the_cached_chi2_bound_is_scipys_quantile() -> None:
+    """estimator_metrics' NEES bound: scipy's chi-square quantile, computed once per argument."""
+    from scipy.stats import chi2
+
+    from bench.estimator_scoring import chi2_bound
+
+    for p, dof in ((0.95, 3), (0.99, 6), (0.95, 3)):
+        assert chi2_bound(p, dof) == float(chi2.ppf(p, dof))
+    assert chi2_bound.cache_info().hits >= 1
