@@ -104,6 +104,9 @@ SOURCES: dict[tuple[int, int], str] = {
 CURRENT_AVERAGE_SAMPLES = 4
 """0x30D1:1 averages the last 4 SYNC samples of the current."""
 COMMUNICATION_AREA = (0x1000, 0x1FFF)
+PDO_LAYOUT_SUBINDICES = (1, 2)
+"""Of a PDO's communication object, what its compiled packer depends on (COB-ID: the valid
+bit; transmission type); with every sub-index of its mapping object."""
 
 _new_raw_frame = tuple.__new__  # RawFrame(...) without the NamedTuple's Python-level __new__
 _VOLTAGE_COMMAND_KEY = pdo.object_key(*VOLTAGE_COMMAND)
@@ -225,7 +228,9 @@ class DriveDevice:
             pdo.PdoChannel(self._tpdo2, codec.frame_id(self._tpdo2), 0x1801, 0x1A01, True))
         self.dictionary.add_reader(SOURCES, self._read_object)
         self.dictionary.add_writer(self._on_write)
-        self._written: set[int] = set()
+        self._written: set[int] = set()  # indexes of the times and PDO parameters written
+        self._layout_written = False  # ... among them what the compiled PDOs depend on
+        self._mappings = frozenset(ch.mapping for ch in self._channels)
         self._side_frames: list[Frame] = []
         self._syncs = 0
         self._tpdos: tuple[tuple[str, Any, int, Any], ...] = ()
@@ -283,12 +288,22 @@ class DriveDevice:
 
     def _apply_communication(self) -> None:
         """Read the times and PDO parameters in force from the dictionary; compile the PDOs."""
+        self._apply_times()
+        self._compile_pdos()
+
+    def _apply_times(self) -> None:
+        """Read the heartbeat producer and consumer times and the RPDO deadline in force."""
         d = self.dictionary
         self._hb_period = d.get(*PRODUCER_HEARTBEAT) / 1000.0
         consumer = d.get(*CONSUMER_HEARTBEAT)
         ms = consumer & 0xFFFF
         self._hb_timeout = ms / 1000.0 if consumer >> 16 == dbc.CONTROLLER_NODE else 0.0
         self._rpdo_timeout = d.get(*RPDO1_DEADLINE) / 1000.0
+
+    def _compile_pdos(self) -> None:
+        """Compile the PDOs from what they depend on: the mappings, the COB-IDs' valid bit and
+        the transmission types (PDO_LAYOUT_SUBINDICES)."""
+        d = self.dictionary
         tpdos = []
         self._rpdo_decode = None
         for ch in self._channels:
@@ -428,6 +443,8 @@ class DriveDevice:
         """An SDO write about to be stored: check it, act on commands (SdoAbortedError)."""
         if pdo.check_write(self.dictionary, self._channels, index, subindex, value):
             self._written.add(index)
+            if index in self._mappings or subindex in PDO_LAYOUT_SUBINDICES:
+                self._layout_written = True
         elif (index, subindex) == CONSUMER_HEARTBEAT:
             if value >> 24 or (value >> 16) not in (0, dbc.CONTROLLER_NODE):
                 raise SdoAbortedError(ABORT_INVALID_VALUE)  # only node 127 is watched
@@ -446,10 +463,13 @@ class DriveDevice:
         if not self._nmt.sdo_allowed:
             return []
         self._written.clear()
+        self._layout_written = False
         self._side_frames = []
         out: list[Frame | RawFrame] = list(self.dictionary.on_request(data, t))
-        if self._written:
-            self._apply_communication()
+        if self._written:  # a time or PDO parameter: in force from now on
+            self._apply_times()
+            if self._layout_written:
+                self._compile_pdos()
             if PRODUCER_HEARTBEAT[0] in self._written:
                 self._next_heartbeat = t + self._hb_period
             self._written.clear()

@@ -445,3 +445,36 @@ def test_sensor_nodes_answer_sdo(make, node: int, name: str) -> None:
     assert beats == [1.25, 1.5, 1.75]
     sensor.on_nmt(0x82, 0, 2.0)  # reset communication: back to 100 ms
     assert w.client[0x1017].raw == 100
+
+
+def test_pdos_are_recompiled_exactly_when_what_they_depend_on_is_written(
+        drive: DriveDevice, wire: Wire) -> None:
+    """Times (0x1016, 0x1017, 0x1400:5) take effect without recompiling the PDOs; mapping,
+    COB-ID and transmission type writes recompile them; either way the PDOs in force are
+    what a full recompile of the dictionary gives."""
+    def compiled() -> tuple:
+        return (tuple((name, enc, every) for name, enc, every, _ in drive._tpdos),
+                drive._rpdo_decode)
+
+    def recompiled() -> tuple:
+        """What a full recompile gives now (the drive's own PDOs left as they were)."""
+        kept = drive._tpdos, drive._rpdo_decode
+        drive._compile_pdos()
+        full = compiled()
+        drive._tpdos, drive._rpdo_decode = kept
+        return full
+
+    c = wire.client
+    for write, recompiles in ((lambda: setattr(c[0x1400][5], "raw", 20), False),
+                              (lambda: setattr(c[0x1017], "raw", 50), False),
+                              (lambda: setattr(c[0x1016][1], "raw", 127 << 16 | 300), False),
+                              (lambda: setattr(c[0x1800][2], "raw", 2), True),
+                              (lambda: remap_tpdo1(wire, [0x60640020]), True),
+                              (lambda: setattr(c[0x1801][1], "raw", 0x80000282), True)):
+        tpdos = drive._tpdos
+        write()
+        assert (drive._tpdos is not tpdos) is recompiles
+        assert compiled() == recompiled()
+    assert (drive.rpdo_timeout, drive.heartbeat_period) == (0.02, 0.05)
+    assert drive.controller_heartbeat_timeout == 0.3
+    assert [name for name, *_ in drive._tpdos] == ["TPDO1_2"]
