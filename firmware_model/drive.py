@@ -236,7 +236,7 @@ class DriveDevice:
         self._tpdos: tuple[tuple[str, Any, int, Any], ...] = ()
         self._rpdo_decode: Any = None
         self._reset_application()
-        self._reset_communication(0.0)
+        self._reset_communication(0.0, pdos=False)  # Initialising: no PDOs until boot
 
     # ------------------------------------------------------------------ state
 
@@ -272,24 +272,25 @@ class DriveDevice:
         self._enabled = self._operational and self._cia.operation_enabled
         self._statusword = self._cia.statusword
 
-    def _reset_communication(self, t: float) -> None:
-        """Power-on values of the communication objects, heartbeat producer and consumer."""
+    def _reset_communication(self, t: float, pdos: bool = True) -> None:
+        """Power-on values of the communication objects, heartbeat producer and consumer.
+
+        ``pdos``: compile the PDOs too (not for a drive built but not booted: it sends and
+        takes none until ``boot`` compiles them).
+        """
         d, cfg = self.dictionary, self.cfg
         d.reset(*COMMUNICATION_AREA)
         d.set(*PRODUCER_HEARTBEAT, round(cfg.heartbeat_period * 1000))
         d.set(*CONSUMER_HEARTBEAT,
               dbc.CONTROLLER_NODE << 16 | round(cfg.controller_heartbeat_timeout * 1000))
         d.set(*RPDO1_DEADLINE, round(cfg.rpdo_timeout * 1000))
-        self._apply_communication()
+        self._apply_times()
+        if pdos:
+            self._compile_pdos()
         self._next_heartbeat = t + self._hb_period
         self._hb_seen = False
         self._hb_last = 0.0
         self._hb_lost = False
-
-    def _apply_communication(self) -> None:
-        """Read the times and PDO parameters in force from the dictionary; compile the PDOs."""
-        self._apply_times()
-        self._compile_pdos()
 
     def _apply_times(self) -> None:
         """Read the heartbeat producer and consumer times and the RPDO deadline in force."""

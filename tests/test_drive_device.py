@@ -661,3 +661,21 @@ def test_cached_state_follows_every_change() -> None:
         else:
             d.raise_error(d.OVERTEMPERATURE)
         assert_state_cache(d)
+
+
+def test_a_drive_compiles_its_pdos_at_boot_not_when_built() -> None:
+    """Built, the drive is silent (Initialising): no PDOs compiled, none sent, none taken;
+    its power-on times are in force. Booted, it has TPDO1 and TPDO2 and unpacks RPDO1."""
+    d = DriveDevice(DriveConfig(node_id=NODE))
+    assert d._tpdos == () and d._rpdo_decode is None
+    assert (d.heartbeat_period, d.rpdo_timeout) == (0.1, 0.05)
+    assert d.on_sync(0.005, 0.0, 0.0, 0.0) == []
+    rpdo = dbc.drive_frame_name("RPDO1", NODE)
+    d.on_frame(rpdo, CODEC.encode(rpdo, {"Controlword": 6, "VoltageCommand": 0.0}), 0.0)
+    assert d.rpdo_ignored == 0 and d.rpdo_received == 0
+    d.boot(0.0)
+    d.on_frame(dbc.NMT, {"NMT_Command": 1, "NMT_Node": 0}, 0.0)
+    assert [f.name for f in d.on_sync(0.01, 0.0, 0.0, 0.0) if isinstance(f, RawFrame)] == [
+        dbc.drive_frame_name("TPDO1", NODE), dbc.drive_frame_name("TPDO2", NODE)]
+    d.on_frame(rpdo, CODEC.encode(rpdo, {"Controlword": 6, "VoltageCommand": 0.0}), 0.0)
+    assert d.rpdo_received == 1 and d.cia402_state is Cia402State.READY_TO_SWITCH_ON
