@@ -19,6 +19,7 @@ is canopen's; this module adds what canopen's server leaves to the device:
 
 from __future__ import annotations
 
+import os
 import struct
 from collections.abc import Callable, Iterable
 from functools import lru_cache
@@ -70,10 +71,23 @@ WriteCallback = Callable[[int, int, Any], None]
 """(index, sub-index, new value) of a write the SDO server is about to store."""
 
 
-@lru_cache(maxsize=32)
 def load_dictionary(eds: Path, node_id: int) -> ObjectDictionary:
-    """The object dictionary of an EDS for one node id, parsed once (treat it as read-only)."""
-    return import_od(str(eds), node_id)
+    """The object dictionary of an EDS for one node id, parsed once per version of the file.
+
+    Shared by every device of that node id in the process, run after run, so it is
+    read-only: a device's values live in its own :class:`canopen.LocalNode` (``data_store``),
+    never in the dictionary (``tests/test_object_dictionary.py`` holds a run to that). The
+    cache is keyed on the file's path, size and modification time: an edited EDS is parsed
+    again.
+    """
+    st = os.stat(eds)
+    return _parse(str(eds), st.st_size, st.st_mtime_ns, node_id)
+
+
+@lru_cache(maxsize=32)
+def _parse(path: str, size: int, mtime_ns: int, node_id: int) -> ObjectDictionary:
+    """canopen's EDS import (about 5 ms for the drive's): once per file version and node id."""
+    return import_od(path, node_id)
 
 
 class _DeviceNode(canopen.LocalNode):

@@ -478,3 +478,66 @@ def test_pdos_are_recompiled_exactly_when_what_they_depend_on_is_written(
     assert (drive.rpdo_timeout, drive.heartbeat_period) == (0.02, 0.05)
     assert drive.controller_heartbeat_timeout == 0.3
     assert [name for name, *_ in drive._tpdos] == ["TPDO1_2"]
+
+
+def _fingerprint(od) -> list:
+    """Every attribute of every entry of a parsed dictionary (to tell it was not changed)."""
+    def entry(var) -> dict:
+        return {k: dict(v) if isinstance(v, dict) else v
+                for k, v in vars(var).items() if k != "parent"}
+
+    out = []
+    for index in sorted(od.indices):
+        obj = od.indices[index]
+        members = obj.values() if hasattr(obj, "subindices") else [obj]
+        out.append((index, [entry(var) for var in members]))
+    return out
+
+
+def test_the_shared_parsed_dictionaries_are_left_as_parsed_by_a_run() -> None:
+    """Devices of a node id share its parsed dictionary, run after run: a bus run (SDO
+    configuration included) changes none of it, and a value one drive is given by SDO is
+    not the next robot's (it starts from the EDS defaults)."""
+    from bench.can_run import run_on_bus
+    from bench.robot import EmulatedRobot
+    from bench.scenario import load_scenario
+
+    short_scenario = load_scenario(overrides=["motion.L1=0.8", "motion.L2=0.8",
+                                              "motion.R_t=1.0", "motion.phi=1.0",
+                                              "motion.settle_time=0.2"])
+    ods = [load_dictionary(DRIVE_EDS, n) for n in dbc.DRIVE_NODES]
+    ods += [load_dictionary(SENSOR_EDS, n) for n in (dbc.IMU_NODE, dbc.GNSS_NODE,
+                                                     dbc.REFPOSE_NODE)]
+    before = [_fingerprint(od) for od in ods]
+    res = run_on_bus(short_scenario, "A", interface="skidbench", channel="shared-od")
+    assert res.outcome.exit_code == 0 and res.outcome.configured
+    first = EmulatedRobot(short_scenario)
+    first.boot()
+    drive = first.drives[0]
+    Wire(drive, drive.node_id, ods[0]).client[0x1017].raw = 20
+    assert drive.heartbeat_period == 0.02
+    assert [_fingerprint(od) for od in ods] == before
+    second = EmulatedRobot(short_scenario)
+    second.boot()
+    assert all(d.dictionary.od is od for d, od in zip(second.drives, ods, strict=False))
+    assert [d.heartbeat_period for d in second.drives] == [0.1] * 4
+    assert [d.dictionary.get(0x1017) for d in second.drives] == [100] * 4
+
+
+def test_an_edited_eds_is_parsed_again(tmp_path) -> None:
+    """The parsed-dictionary cache is keyed on the file's path, size and modification time."""
+    import os
+
+    eds = tmp_path / "drive.eds"
+    text = DRIVE_EDS.read_text()
+    eds.write_text(text)
+    first = load_dictionary(eds, NODE)
+    assert load_dictionary(eds, NODE) is first  # parsed once
+    assert first[0x1017].default == 100
+    edited = text.replace("ParameterName=Producer heartbeat time\n",
+                          "ParameterName=Producer heartbeat time (edited)\n")
+    assert edited != text
+    eds.write_text(edited)
+    os.utime(eds, ns=(os.stat(eds).st_atime_ns, os.stat(eds).st_mtime_ns + 1_000_000))
+    again = load_dictionary(eds, NODE)
+    assert again is not first and again[0x1017].name == "Producer heartbeat time (edited)"
