@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import struct
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -49,29 +50,44 @@ class Recorder:
 
     def __init__(self, columns: Sequence[str], capacity: int = 256) -> None:
         self.columns = list(columns)
-        self._data = np.empty((max(int(capacity), 1), len(self.columns)))
+        self._pack_row = struct.Struct(f"{len(self.columns)}d").pack_into
+        self._hold(np.empty((max(int(capacity), 1), len(self.columns))))
         self._n = 0
+
+    def _hold(self, data: np.ndarray) -> None:
+        """Keep ``data`` (C-contiguous float64) as the rows, and its bytes to pack rows into."""
+        self._data = data
+        self._bytes = memoryview(data).cast("B")
 
     def _room(self, rows: int) -> None:
         need = self._n + rows
         if need > len(self._data):
             grown = np.empty((max(need, 2 * len(self._data)), len(self.columns)))
             grown[:self._n] = self._data[:self._n]
-            self._data = grown
+            self._hold(grown)
 
     def expect(self, rows: int) -> None:
         """Make room for ``rows`` rows in all now (a run that knows its length grows no copies)."""
         self._room(rows - self._n)
 
     def add(self, row: Iterable[float]) -> None:
-        """Append one row (as many values as columns; an array row is copied as it is)."""
+        """Append one row (as many values as columns; an array row is copied as it is).
+
+        A list or tuple of numbers is packed straight into the row's bytes as float64
+        (struct: about half of numpy's conversion of a Python sequence), the values
+        numpy would store.
+        """
         values = row if isinstance(row, _SEQUENCES) else list(row)
-        if len(values) != len(self.columns):
-            raise ValueError(f"a row needs {len(self.columns)} values, got {len(values)}")
+        width = len(self.columns)
+        if len(values) != width:
+            raise ValueError(f"a row needs {width} values, got {len(values)}")
         n = self._n
         if n >= len(self._data):
             self._room(1)
-        self._data[n] = values
+        if values.__class__ is np.ndarray:
+            self._data[n] = values
+        else:
+            self._pack_row(self._bytes, 8 * width * n, *values)
         self._n = n + 1
 
     def reserve(self, rows: int) -> np.ndarray:
@@ -93,7 +109,7 @@ class Recorder:
     @rows.setter
     def rows(self, rows: Sequence[Sequence[float]]) -> None:
         data = np.array(rows, dtype=float).reshape(-1, len(self.columns))
-        self._data = data if len(data) else np.empty((1, len(self.columns)))
+        self._hold(data if len(data) else np.empty((1, len(self.columns))))
         self._n = len(data)
 
     def matrix(self) -> np.ndarray:
@@ -114,7 +130,8 @@ class Recorder:
                              f"got {data.dtype} {data.shape}")
         out = cls(columns, capacity=1)
         if len(data):
-            out._data, out._n = data, len(data)
+            out._hold(np.ascontiguousarray(data))
+            out._n = len(data)
         return out
 
     def arrays(self) -> dict[str, np.ndarray]:

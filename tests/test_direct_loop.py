@@ -128,6 +128,23 @@ def test_recorder_column_views_are_the_arrays_without_a_copy() -> None:
         views["a"][0] = 1.0
 
 
+def test_recorder_packs_a_list_row_as_numpy_stores_it() -> None:
+    """A list or tuple row (packed into the row's bytes) holds the float64 values numpy's
+    assignment would: floats, ints, bools, numpy scalars, NaN, infinities, -0.0, big ints."""
+    rng = np.random.default_rng(5)
+    values = [1.5, -0.0, float("nan"), float("inf"), -float("inf"), 7, True, 2**60 + 1,
+              np.float32(0.1), np.float64(-3.25), np.int64(-9), 5e-324, 1.7976931348623157e308]
+    rows = [values, tuple(reversed(values)), rng.normal(size=len(values)).tolist()]
+    rec = Recorder([f"c{i}" for i in range(len(values))], capacity=1)
+    want = np.empty((len(rows), len(values)))
+    for k, row in enumerate(rows):
+        rec.add(row)  # grows on the way: the packing follows the new array
+        want[k] = row
+    assert rec.matrix().tobytes() == want.tobytes()
+    with pytest.raises(ValueError):
+        rec.add(values[:-1])
+
+
 def test_recorder_csv_format(tmp_path) -> None:
     rec = Recorder(["t", "x"])
     rec.add([0.1, math.pi])
