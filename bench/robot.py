@@ -275,7 +275,7 @@ class EmulatedRobot:
                                            strict=True):
             dev.on_sync_into(out, t, angle, amps, volts)
             dev.tick_into(out, t)
-        accel, gyro, fix = self.sensor_models.measure_observation(o)
+        accel, gyro, fix = self.sensor_models.measure(o)
         if faults is not None:
             accel, gyro, fix = faults.sensed(t, accel, gyro, fix)
             out += faults.after_sync(self, t, s)

@@ -66,15 +66,17 @@ class SimulatedSensors:
         return cls(imu, gnss, sc.seed if seed is None else seed, sc.robot.com_x,
                    sc.robot.com_y, ideal=ideal, imu_sampling=imu_sampling)
 
-    def measure(self, snap: PlantSnapshot) -> tuple[Any, Any, GnssFix | None]:
-        """This cycle's IMU sample (accel, gyro) and the GNSS fix if one is due, else None."""
-        return self.measure_motion(snap.t, snap.X, snap.Y, snap.psi, snap.vx, snap.vy,
-                                   snap.Omega, snap.ax, snap.ay, snap.Omega_dot)
+    def measure(self, snap: PlantSnapshot | Sequence[float]
+                ) -> tuple[Any, Any, GnssFix | None]:
+        """This cycle's IMU sample (accel, gyro) and the GNSS fix if one is due, else None.
 
-    def measure_observation(self, o: Sequence[float]) -> tuple[Any, Any, GnssFix | None]:
-        """``measure`` of a plant observation list (bench.plant.observe), no snapshot built
-        (the emulated robot, every SYNC)."""
-        return self.measure_motion(*o[O_T:O_OMEGA + 1], *o[O_AX:O_OMEGA_DOT + 1])
+        ``snap``: a plant snapshot, or the plant's observation list (bench.plant.observe:
+        the emulated robot's every SYNC, no snapshot built).
+        """
+        if isinstance(snap, PlantSnapshot):
+            return self.measure_motion(snap.t, snap.X, snap.Y, snap.psi, snap.vx, snap.vy,
+                                       snap.Omega, snap.ax, snap.ay, snap.Omega_dot)
+        return self.measure_motion(*snap[O_T:O_OMEGA + 1], *snap[O_AX:O_OMEGA_DOT + 1])
 
     def measure_motion(self, t: float, X: float, Y: float, psi: float, vx: float, vy: float,
                        Omega: float, ax: float, ay: float, Omega_dot: float

@@ -103,7 +103,7 @@ def test_measuring_an_observation_list_equals_measuring_its_snapshot(sc, samplin
     for k in range(120):  # 0.6 s: GNSS fixes at 10 Hz among them
         o = rng.normal(size=N_OBSERVATION).tolist()
         o[O_T] = k * 0.005
-        got = a.measure_observation(o)
+        got = a.measure(o)
         want = b.measure(PlantSnapshot.from_observation(o))
         assert got == want
         fixes += got[2] is not None
