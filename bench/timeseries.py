@@ -59,6 +59,16 @@ class Recorder:
         self._data = data
         self._bytes = memoryview(data).cast("B")
 
+    def __getstate__(self) -> dict:
+        """Pickled (campaign workers, copies) without the packer and the byte view."""
+        return {"columns": self.columns, "data": self._data, "n": self._n}
+
+    def __setstate__(self, state: dict) -> None:
+        self.columns = list(state["columns"])
+        self._pack_row = struct.Struct(f"{len(self.columns)}d").pack_into
+        self._hold(np.ascontiguousarray(state["data"]))
+        self._n = state["n"]
+
     def _room(self, rows: int) -> None:
         need = self._n + rows
         if need > len(self._data):

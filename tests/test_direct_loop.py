@@ -143,6 +143,13 @@ def test_recorder_packs_a_list_row_as_numpy_stores_it() -> None:
     assert rec.matrix().tobytes() == want.tobytes()
     with pytest.raises(ValueError):
         rec.add(values[:-1])
+    import copy
+    import pickle
+
+    for twin in (pickle.loads(pickle.dumps(rec)), copy.deepcopy(rec)):  # campaign workers
+        assert twin.columns == rec.columns and twin.matrix().tobytes() == want.tobytes()
+        twin.add(values)  # and it records on
+        assert len(twin) == len(rec) + 1 and len(rec) == len(rows)
 
 
 def test_recorder_csv_format(tmp_path) -> None:
