@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import struct
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -49,25 +50,54 @@ class Recorder:
 
     def __init__(self, columns: Sequence[str], capacity: int = 256) -> None:
         self.columns = list(columns)
-        self._data = np.empty((max(int(capacity), 1), len(self.columns)))
+        self._pack_row = struct.Struct(f"{len(self.columns)}d").pack_into
+        self._hold(np.empty((max(int(capacity), 1), len(self.columns))))
         self._n = 0
+
+    def _hold(self, data: np.ndarray) -> None:
+        """Keep ``data`` (C-contiguous float64) as the rows, and its bytes to pack rows into."""
+        self._data = data
+        self._bytes = memoryview(data).cast("B")
+
+    def __getstate__(self) -> dict:
+        """Pickled (campaign workers, copies) without the packer and the byte view."""
+        return {"columns": self.columns, "data": self._data, "n": self._n}
+
+    def __setstate__(self, state: dict) -> None:
+        self.columns = list(state["columns"])
+        self._pack_row = struct.Struct(f"{len(self.columns)}d").pack_into
+        self._hold(np.ascontiguousarray(state["data"]))
+        self._n = state["n"]
 
     def _room(self, rows: int) -> None:
         need = self._n + rows
         if need > len(self._data):
             grown = np.empty((max(need, 2 * len(self._data)), len(self.columns)))
             grown[:self._n] = self._data[:self._n]
-            self._data = grown
+            self._hold(grown)
+
+    def expect(self, rows: int) -> None:
+        """Make room for ``rows`` rows in all now (a run that knows its length grows no copies)."""
+        self._room(rows - self._n)
 
     def add(self, row: Iterable[float]) -> None:
-        """Append one row (as many values as columns; an array row is copied as it is)."""
+        """Append one row (as many values as columns; an array row is copied as it is).
+
+        A list or tuple of numbers is packed straight into the row's bytes as float64
+        (struct: about half of numpy's conversion of a Python sequence), the values
+        numpy would store.
+        """
         values = row if isinstance(row, _SEQUENCES) else list(row)
-        if len(values) != len(self.columns):
-            raise ValueError(f"a row needs {len(self.columns)} values, got {len(values)}")
+        width = len(self.columns)
+        if len(values) != width:
+            raise ValueError(f"a row needs {width} values, got {len(values)}")
         n = self._n
         if n >= len(self._data):
             self._room(1)
-        self._data[n] = values
+        if values.__class__ is np.ndarray:
+            self._data[n] = values
+        else:
+            self._pack_row(self._bytes, 8 * width * n, *values)
         self._n = n + 1
 
     def reserve(self, rows: int) -> np.ndarray:
@@ -89,17 +119,41 @@ class Recorder:
     @rows.setter
     def rows(self, rows: Sequence[Sequence[float]]) -> None:
         data = np.array(rows, dtype=float).reshape(-1, len(self.columns))
-        self._data = data if len(data) else np.empty((1, len(self.columns)))
+        self._hold(data if len(data) else np.empty((1, len(self.columns))))
         self._n = len(data)
 
     def matrix(self) -> np.ndarray:
         """All rows as one (rows, columns) float array (a copy)."""
         return self._data[:self._n].copy()
 
+    def view(self) -> np.ndarray:
+        """All rows as a read-only (rows, columns) view, no copy: valid until the next add."""
+        rows = self._data[:self._n]
+        rows.flags.writeable = False
+        return rows
+
+    @classmethod
+    def adopt(cls, columns: Sequence[str], data: np.ndarray) -> Recorder:
+        """A recorder holding ``data`` (a float64 (rows, columns) array it takes, no copy)."""
+        if data.dtype != np.float64 or data.ndim != 2 or data.shape[1] != len(columns):
+            raise ValueError(f"adopt needs a float64 array of (rows, {len(columns)}), "
+                             f"got {data.dtype} {data.shape}")
+        out = cls(columns, capacity=1)
+        if len(data):
+            out._hold(np.ascontiguousarray(data))
+            out._n = len(data)
+        return out
+
     def arrays(self) -> dict[str, np.ndarray]:
         """Column name -> numpy array (copies of the recorded values)."""
         data = self._data[:self._n].copy()
         return {c: data[:, i] for i, c in enumerate(self.columns)}
+
+    def column_views(self) -> dict[str, np.ndarray]:
+        """Column name -> read-only view of the recorded values (no copy; valid until the
+        next add). The columns of :meth:`arrays` without copying the rows first."""
+        rows = self.view()
+        return {c: rows[:, i] for i, c in enumerate(self.columns)}
 
     def write_csv(self, path: str | Path) -> None:
         """Write all rows (header first), atomically; floats with full precision."""

@@ -86,6 +86,72 @@ def test_recorder_grows_and_keeps_rows() -> None:
     assert len(rec) == 1 and rec.arrays()["a"].tolist() == [1.0]
 
 
+def test_recorder_expect_view_and_adopt() -> None:
+    """``expect`` allocates once and keeps rows; ``view`` is the rows read-only, no copy;
+    ``adopt`` takes an array as it is and checks its shape."""
+    rec = Recorder(["a", "b"], capacity=1)
+    rec.add([1.0, 2.0])
+    rec.expect(100)
+    data = rec._data
+    for i in range(99):
+        rec.add([i, -i])
+    assert rec._data is data and len(rec) == 100 and rec.rows[0] == [1.0, 2.0]
+    rec.expect(10)  # fewer than held: nothing changes
+    assert rec._data is data
+    v = rec.view()
+    assert v.shape == (100, 2) and np.shares_memory(v, data) and v[-1].tolist() == [98, -98]
+    with pytest.raises(ValueError):
+        v[0, 0] = 5.0
+    rec.add([7.0, 8.0])  # the recorder itself stays writable
+    assert rec.rows[-1] == [7.0, 8.0]
+    m = np.arange(6.0).reshape(3, 2)
+    adopted = Recorder.adopt(["a", "b"], m)
+    assert adopted._data is m and len(adopted) == 3
+    adopted.add([9.0, 9.0])  # grows like any recorder
+    assert adopted.rows == [[0, 1], [2, 3], [4, 5], [9, 9]]
+    assert len(Recorder.adopt(["a", "b"], np.empty((0, 2)))) == 0
+    with pytest.raises(ValueError):
+        Recorder.adopt(["a", "b", "c"], m)
+
+
+def test_recorder_column_views_are_the_arrays_without_a_copy() -> None:
+    rec = Recorder(["a", "b"], capacity=1)
+    for i in range(5):
+        rec.add([i, 0.5 * i])
+    views, arrays = rec.column_views(), rec.arrays()
+    assert list(views) == list(arrays) == ["a", "b"]
+    for name in views:
+        assert views[name].tolist() == arrays[name].tolist()
+        assert views[name].strides == arrays[name].strides  # same layout: same reductions
+        assert np.shares_memory(views[name], rec._data)
+    with pytest.raises(ValueError):
+        views["a"][0] = 1.0
+
+
+def test_recorder_packs_a_list_row_as_numpy_stores_it() -> None:
+    """A list or tuple row (packed into the row's bytes) holds the float64 values numpy's
+    assignment would: floats, ints, bools, numpy scalars, NaN, infinities, -0.0, big ints."""
+    rng = np.random.default_rng(5)
+    values = [1.5, -0.0, float("nan"), float("inf"), -float("inf"), 7, True, 2**60 + 1,
+              np.float32(0.1), np.float64(-3.25), np.int64(-9), 5e-324, 1.7976931348623157e308]
+    rows = [values, tuple(reversed(values)), rng.normal(size=len(values)).tolist()]
+    rec = Recorder([f"c{i}" for i in range(len(values))], capacity=1)
+    want = np.empty((len(rows), len(values)))
+    for k, row in enumerate(rows):
+        rec.add(row)  # grows on the way: the packing follows the new array
+        want[k] = row
+    assert rec.matrix().tobytes() == want.tobytes()
+    with pytest.raises(ValueError):
+        rec.add(values[:-1])
+    import copy
+    import pickle
+
+    for twin in (pickle.loads(pickle.dumps(rec)), copy.deepcopy(rec)):  # campaign workers
+        assert twin.columns == rec.columns and twin.matrix().tobytes() == want.tobytes()
+        twin.add(values)  # and it records on
+        assert len(twin) == len(rec) + 1 and len(rec) == len(rows)
+
+
 def test_recorder_csv_format(tmp_path) -> None:
     rec = Recorder(["t", "x"])
     rec.add([0.1, math.pi])
