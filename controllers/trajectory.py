@@ -26,6 +26,8 @@ _GRID_STEP = 1e-3  # s, pose precomputation grid (upper bound of a grid interval
 MAX_DURATION = 600.0
 """Longest desired motion (s): its 1 ms pose grid then stays under about 50 MB."""
 _REL_TOL = 1e-12  # tolerance of the feasibility comparisons (float rounding)
+SAMPLE_MEMO_SIZE = 50_000
+"""Samples a trajectory keeps (about 20 MB at most): every cycle of a 250 s run at 5 ms."""
 
 # 5-point Gauss-Legendre rule on [0, 1]: exact for polynomials of degree 9.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
@@ -136,6 +138,7 @@ class DesiredTrajectory:
                                   f"{MAX_DURATION:g} s (shorten L1, L2 or the arc, or raise "
                                   "v_d)")
         self._build_grid()
+        self._samples: dict[float, DesiredSample] = {}  # ``sample`` memo, see there
 
     # ----------------------------------------------------------------- timing
     @property
@@ -318,7 +321,26 @@ class DesiredTrajectory:
         return self._Xn_list[k] + dx * h, self._Yn_list[k] + dy * h, psi
 
     def sample(self, t: float) -> DesiredSample:
-        """Desired motion at time t; at rest at the start before 0 and at the end after T."""
+        """Desired motion at time t; at rest at the start before 0 and at the end after T.
+
+        Memoised per time: the runs of one manoeuvre (controllers A-D, repetitions,
+        campaign threads) sample the shared trajectory at the same cycle times k Ts.
+        A sample is an immutable tuple of the floats ``evaluate`` gives; up to
+        SAMPLE_MEMO_SIZE times are kept (positive ones: -0.0 and NaN are never keys).
+        Under the GIL a lookup and an insertion are atomic; two threads that miss the
+        same time both evaluate it, to the same floats.
+        """
+        t = float(t)
+        memo = self._samples
+        sample = memo.get(t)
+        if sample is None:
+            sample = self.evaluate(t)
+            if t > 0.0 and len(memo) < SAMPLE_MEMO_SIZE:
+                memo[t] = sample
+        return sample
+
+    def evaluate(self, t: float) -> DesiredSample:
+        """``sample`` computed afresh (no memo)."""
         t = float(t)
         vel, acc = self._lin_s(t)
         omega, deps, psi = self._ang_s(t)

@@ -209,3 +209,18 @@ def test_desired_trajectory_is_built_once_per_spec() -> None:
         assert shared.sample(t) == fresh.sample(t)
     other = desired_trajectory(dataclasses.replace(spec, R_t=-1.0))
     assert other is not shared and other.turn_rate == -shared.turn_rate
+
+
+def test_memoised_samples_are_the_evaluated_floats(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``sample`` gives what ``evaluate`` computes afresh, bit for bit, first call or not;
+    -0.0 and NaN keep their own sample; the memo stops growing at its bound."""
+    import controllers.trajectory as trajectory_module
+
+    monkeypatch.setattr(trajectory_module, "SAMPLE_MEMO_SIZE", 300)
+    tr = DesiredTrajectory(SPEC)
+    times = [k * 0.005 for k in range(-3, 500)] + [-0.0, math.nan, tr.duration + 1.0]
+    for _ in range(2):  # the first pass fills the memo, the second reads it
+        for t in times:
+            assert repr(tuple(tr.sample(t))) == repr(tuple(tr.evaluate(t)))
+    assert repr(tr.sample(-0.0).t) == "-0.0"
+    assert len(tr._samples) == 300
