@@ -46,12 +46,22 @@ class InverseDriveModel:
         """Keep the drive parameters and the control period Ts (s)."""
         if not Ts > 0:
             raise ValueError(f"Ts must be positive, got {Ts!r}")
-        self.drive = drive
-        self.Ts = Ts
+        self._drive = drive
+        self._Ts = Ts
         self._i_prev: float | None = None
-        # the drive's derived constants, computed once (the same products each call made)
-        self._k_t = drive.torque_per_amp
-        self._k_emf = drive.emf_per_wheel_speed
+        # the constants ``solve`` reads, derived once (the same products each call made)
+        self._solve_constants = (drive.torque_per_amp, drive.I_max, drive.R_a, drive.L_a,
+                                 drive.emf_per_wheel_speed, drive.U_max, Ts)
+
+    @property
+    def drive(self) -> DriveModel:
+        """The drive parameters (fixed at construction: ``solve`` keeps constants of them)."""
+        return self._drive
+
+    @property
+    def Ts(self) -> float:
+        """The control period (s), fixed at construction."""
+        return self._Ts
 
     def reset(self) -> None:
         """Forget the previous current so the next derivative is 0."""
@@ -63,13 +73,13 @@ class InverseDriveModel:
 
     def solve(self, M_d: float, omega: float) -> tuple[float, float, float, float, bool, int]:
         """``command`` as a plain tuple, in DriveCommand's order (the per-cycle path)."""
-        d = self.drive
-        i_raw = M_d / self._k_t
-        i_d = clip(i_raw, d.I_max)
-        di_dt = 0.0 if self._i_prev is None else (i_d - self._i_prev) / self.Ts
+        k_t, I_max, R_a, L_a, k_emf, U_max, Ts = self._solve_constants
+        i_raw = M_d / k_t
+        i_d = clip(i_raw, I_max)
+        i_prev = self._i_prev
+        di_dt = 0.0 if i_prev is None else (i_d - i_prev) / Ts
         self._i_prev = i_d
-        u_unsat = d.R_a * i_d + d.L_a * di_dt + self._k_emf * omega
-        U_max = d.U_max
+        u_unsat = R_a * i_d + L_a * di_dt + k_emf * omega
         sat = 1 if u_unsat > U_max else (-1 if u_unsat < -U_max else 0)
         u = U_max if sat > 0 else (-U_max if sat < 0 else u_unsat)
         return u, u_unsat, i_d, di_dt, i_d != i_raw, sat

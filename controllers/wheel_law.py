@@ -170,23 +170,27 @@ class WheelController:
         """C/D: each PID gives a torque demand, the inverse drive model the voltage.
 
         The integral is held when it would push into the PID's own clamp or the
-        supply voltage limit (the voltage rises with the torque demand).
+        supply voltage limit (the voltage rises with the torque demand). The four
+        wheels in turn, unrolled (``_torque_wheel`` each).
         """
-        u, sat, torque = [], [], []
-        for pid, model, e, w in zip(self._pids, self._models, err, omega_meas, strict=True):
-            raw, M_d, s_torque = pid.propose(e)
-            volts, _, _, _, _, s_volts = model.solve(M_d, w)
-            pid.last_unclamped = raw
-            pid.commit(e, s_torque, s_volts)
-            u.append(volts)
-            sat.append(s_torque != 0 or s_volts != 0)
-            torque.append(M_d)
-        return _quad(u), (sat[0], sat[1], sat[2], sat[3]), _quad(torque)
+        p1, p2, p3, p4 = self._pids
+        m1, m2, m3, m4 = self._models
+        u1, s1, M1 = _torque_wheel(p1, m1, err[0], omega_meas[0])
+        u2, s2, M2 = _torque_wheel(p2, m2, err[1], omega_meas[1])
+        u3, s3, M3 = _torque_wheel(p3, m3, err[2], omega_meas[2])
+        u4, s4, M4 = _torque_wheel(p4, m4, err[3], omega_meas[3])
+        return (u1, u2, u3, u4), (s1, s2, s3, s4), (M1, M2, M3, M4)
+
+
+def _torque_wheel(pid: PID, model: InverseDriveModel, e: float, omega: float
+                  ) -> tuple[float, bool, float]:
+    """One C/D wheel: (voltage, limited, torque demand) for error e at wheel speed omega."""
+    raw, M_d, s_torque = pid.propose(e)
+    volts, _, _, _, _, s_volts = model.solve(M_d, omega)
+    pid.last_unclamped = raw
+    pid.commit(e, s_torque, s_volts)
+    return volts, s_torque != 0 or s_volts != 0, M_d
 
 
 def _as_variant(v: Variant | str) -> Variant:
     return v if isinstance(v, Variant) else variant(v)
-
-
-def _quad(xs: list[float]) -> Quad:
-    return (xs[0], xs[1], xs[2], xs[3])
