@@ -117,7 +117,6 @@ CONTROL_LOG_COLUMNS = (
 
 _EVERY_CYCLE = frozenset({IMU_ACCEL, IMU_GYRO, REF_POSE, REF_VELOCITY})
 """Frames sent every control period: awaited each cycle once they have come."""
-_OMEGA_DESIRED = tuple(f"OmegaDesired{j}" for j in range(1, 5))
 _NAN3 = (math.nan, math.nan, math.nan)
 _OMEGA, _CURRENT, _VOLTAGE = (attrgetter(a) for a in ("omega", "current", "voltage"))
 """A drive view's measured wheel speed, current and voltage."""
@@ -280,6 +279,7 @@ class ControllerNode:
         self._fault_seen = False  # a TPDO1 reported Fault since the last check
         self._heartbeat_floor = -math.inf  # at most every drive's last heartbeat
         self._handlers = self._frame_handlers()
+        self._no_cov_uncertainty: list[float] | None = None  # ``_uncertainty`` without cov
         port.claim_sender("CONTROLLER")
         port.claim([SYNC, NMT, heartbeat_frame_name(CONTROLLER_NODE),
                     *(self._names[n][2] for n in cfg.drives)])
@@ -892,11 +892,27 @@ class ControllerNode:
         if self.record is None:
             return
         dv = self._drive_list
-        self.record([self.syncs_sent - 1, t, d.X, d.Y, d.psi, d.v_x, d.Omega, *out.omega_d,
-                     *out.error, *out.u, *out.slip_hat, est.v_x, est.v_y, est.Omega,
-                     *estimate_sd(est, self.law.geometry), nees3(est, self._ref_vel),
+        _, vx_d, Omega_d, _, _, X_d, Y_d, psi_d = d
+        u, omega_d, error, slip_hat = out[:4]
+        self.record([self.syncs_sent - 1, t, X_d, Y_d, psi_d, vx_d, Omega_d, *omega_d,
+                     *error, *u, *slip_hat, est.v_x, est.v_y, est.Omega,
+                     *self._uncertainty(est),
                      *map(_OMEGA, dv), *map(_CURRENT, dv), *map(_VOLTAGE, dv),
                      *(self._ref_pose or _NAN3), *(self._ref_vel or _NAN3)])
+
+    def _uncertainty(self, est: PlatformEstimate) -> list[float]:
+        """The log's 1-sigma and NEES columns of an estimate (``estimate_sd``, ``nees3``).
+
+        An estimate without covariance (the ideal estimator's, every cycle) has them
+        all NaN: that row is computed once, by the same two functions.
+        """
+        if est.cov is None:
+            row = self._no_cov_uncertainty
+            if row is None:
+                row = self._no_cov_uncertainty = [*estimate_sd(est, self.law.geometry),
+                                                  nees3(est, None)]
+            return row
+        return [*estimate_sd(est, self.law.geometry), nees3(est, self._ref_vel)]
 
     async def _control(self) -> None:
         enabled = (CW_ENABLE_OPERATION,) * len(self.drives)
@@ -931,7 +947,9 @@ class ControllerNode:
                                for n, u in zip(self.drives, volts, strict=True)])
                 timing.zeroed_commands += len(silent)
             self._send_commands(enabled, volts)
-            self.port.send(CTRL_DESIRED, dict(zip(_OMEGA_DESIRED, out.omega_d, strict=True)))
+            w1, w2, w3, w4 = out.omega_d
+            self.port.send(CTRL_DESIRED, {"OmegaDesired1": w1, "OmegaDesired2": w2,
+                                          "OmegaDesired3": w3, "OmegaDesired4": w4})
             self.port.send(CTRL_ESTIMATE, {"EstVx": est.v_x, "EstOmega": est.Omega,
                                            "DesiredVx": des.v_x, "DesiredOmega": des.Omega})
             self._log(k, t, des, out, est)

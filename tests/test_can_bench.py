@@ -291,6 +291,35 @@ def test_real_time_waits_again_for_a_drive_that_missed_a_cycle(short_scenario) -
         bus.shutdown()
 
 
+def test_log_uncertainty_columns_are_estimate_sd_and_nees3(short_scenario) -> None:
+    """The log's 1-sigma and NEES columns, with and without a covariance (the row kept
+    for estimates without one is what the two functions give, twice in a row)."""
+    import numpy as np
+
+    from bench.can_run import make_controller
+    from canbus.port import CanPort
+    from controllers.estimator import PlatformEstimate
+    from controllers.uncertainty import estimate_sd, nees3
+
+    bus = open_bus("virtual", "log-uncertainty")
+    try:
+        node = make_controller(short_scenario, "D", CanPort(bus, dbc.default_codec()),
+                               "lockstep", None, None)
+        geometry = node.law.geometry
+        node._ref_vel = (0.4, 0.01, 0.2)
+        plain = PlatformEstimate(0.5, 0.0, 0.1)
+        for _ in range(2):
+            assert repr(node._uncertainty(plain)) == repr(
+                [*estimate_sd(plain, geometry), nees3(plain, None)])
+        cov = np.diag([0.01, 0.02, 0.03, 0.04])
+        with_cov = PlatformEstimate(0.5, 0.0, 0.1, cov=cov)
+        got = node._uncertainty(with_cov)
+        assert got == [*estimate_sd(with_cov, geometry), nees3(with_cov, node._ref_vel)]
+        assert all(math.isfinite(x) for x in got)
+    finally:
+        bus.shutdown()
+
+
 def test_merge_truth_joins_each_control_row_with_the_last_plant_row_of_its_sync() -> None:
     """A SYNC the plant recorded twice joins its last row; control rows without truth drop."""
     from bench.can_run import merge_truth
