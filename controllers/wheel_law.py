@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from controllers.config import ControlConfig, DriveModel, Gains, Geometry
+from controllers.config import WHEELS, ControlConfig, DriveModel, Gains, Geometry
 from controllers.drive_model import InverseDriveModel, static_gain
 from controllers.estimator import PlatformEstimate
 from controllers.kinematics import centre_velocity_x
@@ -118,9 +118,10 @@ class WheelController:
         """Low-pass then bound s_hat = v_hat_ix - r omega_i; a non-finite input holds."""
         v_hat = centre_velocity_x(estimate.v_x, estimate.Omega, self._wheel_y)
         r, bound, alpha, filtered = self._r, self.control.slip_bound, self._alpha, self._slip_f
-        for i in range(4):
+        isfinite = math.isfinite
+        for i in WHEELS:
             raw = v_hat[i] - r * omega_meas[i]
-            if math.isfinite(raw):
+            if isfinite(raw):
                 filtered[i] += alpha * (raw - filtered[i])
         return (clip(filtered[0], bound), clip(filtered[1], bound), clip(filtered[2], bound),
                 clip(filtered[3], bound))
