@@ -224,3 +224,19 @@ def test_memoised_samples_are_the_evaluated_floats(monkeypatch: pytest.MonkeyPat
             assert repr(tuple(tr.sample(t))) == repr(tuple(tr.evaluate(t)))
     assert repr(tr.sample(-0.0).t) == "-0.0"
     assert len(tr._samples) == 300
+
+
+@pytest.mark.parametrize("R_t", [1.5, -1.5])
+def test_scalar_laws_are_the_vectorised_ones(R_t: float) -> None:
+    """The per-sample scalar laws give the vectorised laws' floats (as numbers: a zero may
+    differ in sign) on and next to every phase boundary and inside every phase."""
+    tr = DesiredTrajectory(dataclasses.replace(SPEC, R_t=R_t))
+    edges = [*_breaks(tr), tr.duration]
+    ts = sorted({x for b in edges for x in (math.nextafter(b, -math.inf), b,
+                                             math.nextafter(b, math.inf))}
+                | set(np.linspace(-0.5, tr.duration + 0.5, 401).tolist()))
+    vel, acc, _ = tr._lin(np.array(ts))
+    omega, deps, psi = tr._ang(np.array(ts))
+    for j, t in enumerate(ts):
+        assert tr._lin_s(t) == (vel[j], acc[j]), t
+        assert tr._ang_s(t) == (omega[j], deps[j], psi[j]), t
