@@ -209,3 +209,34 @@ def test_desired_trajectory_is_built_once_per_spec() -> None:
         assert shared.sample(t) == fresh.sample(t)
     other = desired_trajectory(dataclasses.replace(spec, R_t=-1.0))
     assert other is not shared and other.turn_rate == -shared.turn_rate
+
+
+def test_memoised_samples_are_the_evaluated_floats(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``sample`` gives what ``evaluate`` computes afresh, bit for bit, first call or not;
+    -0.0 and NaN keep their own sample; the memo stops growing at its bound."""
+    import controllers.trajectory as trajectory_module
+
+    monkeypatch.setattr(trajectory_module, "SAMPLE_MEMO_SIZE", 300)
+    tr = DesiredTrajectory(SPEC)
+    times = [k * 0.005 for k in range(-3, 500)] + [-0.0, math.nan, tr.duration + 1.0]
+    for _ in range(2):  # the first pass fills the memo, the second reads it
+        for t in times:
+            assert repr(tuple(tr.sample(t))) == repr(tuple(tr.evaluate(t)))
+    assert repr(tr.sample(-0.0).t) == "-0.0"
+    assert len(tr._samples) == 300
+
+
+@pytest.mark.parametrize("R_t", [1.5, -1.5])
+def test_scalar_laws_are_the_vectorised_ones(R_t: float) -> None:
+    """The per-sample scalar laws give the vectorised laws' floats (as numbers: a zero may
+    differ in sign) on and next to every phase boundary and inside every phase."""
+    tr = DesiredTrajectory(dataclasses.replace(SPEC, R_t=R_t))
+    edges = [*_breaks(tr), tr.duration]
+    ts = sorted({x for b in edges for x in (math.nextafter(b, -math.inf), b,
+                                             math.nextafter(b, math.inf))}
+                | set(np.linspace(-0.5, tr.duration + 0.5, 401).tolist()))
+    vel, acc, _ = tr._lin(np.array(ts))
+    omega, deps, psi = tr._ang(np.array(ts))
+    for j, t in enumerate(ts):
+        assert tr._lin_s(t) == (vel[j], acc[j]), t
+        assert tr._ang_s(t) == (omega[j], deps[j], psi[j]), t
