@@ -39,10 +39,10 @@ def _scenario(args: argparse.Namespace, manoeuvre: bool = False) -> Scenario:
         sc = _with_cli_faults(sc, args.fault)
     if manoeuvre:
         from bench.simulate import run_steps
-        from controllers.trajectory import DesiredTrajectory
+        from controllers.trajectory import desired_trajectory
 
         # TrajectoryError, ScenarioError: bad input, before anything runs
-        run_steps(DesiredTrajectory(sc.motion.spec), sc.control.Ts)
+        run_steps(desired_trajectory(sc.motion.spec), sc.control.Ts)
     return sc
 
 
@@ -418,9 +418,9 @@ def _prepare_bus(args: argparse.Namespace) -> tuple[Any, Any] | None:
 # ------------------------------------------------------------------------ commands
 def _planned_seconds(sc: Scenario) -> float:
     from bench.simulate import run_steps
-    from controllers.trajectory import DesiredTrajectory
+    from controllers.trajectory import desired_trajectory
 
-    return run_steps(DesiredTrajectory(sc.motion.spec), sc.control.Ts) * sc.control.Ts
+    return run_steps(desired_trajectory(sc.motion.spec), sc.control.Ts) * sc.control.Ts
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -507,7 +507,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             print("skidbench: interrupted", file=sys.stderr)
         return worst
     from bench.report import write_report
-    from controllers.trajectory import DesiredTrajectory
+    from controllers.trajectory import desired_trajectory
 
     meta = {"params": sc.to_dict(), "loop": loop,
             "wall time per controller (s)": {k: round(v, 2) for k, v in walls.items()},
@@ -517,7 +517,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         meta["measured bus load"] = {k: f"{v * 100:.1f} %" for k, v in loads.items() if v}
     if not complete:
         meta["incomplete"] = reason
-    write_report(out, results, runs, DesiredTrajectory(sc.motion.spec).phases(), meta)
+    write_report(out, results, runs, desired_trajectory(sc.motion.spec).phases(), meta)
     print("Quality indexes (the paper's Table 5)"
           + ("" if complete else f", without {reason}"))
     print(format_text(results))

@@ -34,7 +34,7 @@ from bench.plant.plant import Plant, PlantSnapshot
 from bench.scenario import Scenario, ScenarioError
 from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
 from controllers.estimator import Estimator, IdealEstimator, SensorSample
-from controllers.trajectory import DesiredTrajectory
+from controllers.trajectory import DesiredTrajectory, desired_trajectory
 from controllers.uncertainty import nees, velocity_sd
 from controllers.wheel_law import WheelController
 
@@ -103,7 +103,7 @@ def run_direct(scenario: Scenario, controller: str, *, plant: Plant | None = Non
     """
     wall0 = time.perf_counter()
     plant = plant if plant is not None else Plant(scenario)
-    trajectory = DesiredTrajectory(scenario.motion.spec)
+    trajectory = desired_trajectory(scenario.motion.spec)  # shared by repeated runs
     law = WheelController(controller, scenario.robot.geometry, scenario.drives.model,
                           scenario.control.config)
     estimator = estimator if estimator is not None else IdealEstimator()

@@ -80,7 +80,7 @@ TARGET_DIRECT_RTF = {"ideal": 80.0, "ekf": 25.0}
 TARGET_LOCKSTEP_RTF = {"virtual": 10.0, "skidbench": 30.0}
 """Lockstep full stack, simulated s per wall s, ideal estimator, per interface."""
 PARTS = {
-    "physics_us": "physics (Plant.step + snapshot)",
+    "physics_us": "physics (Plant.step + observe)",
     "drives_us": "drive firmware (4 drives)",
     "sensor_models_us": "IMU/GNSS noise models",
     "robot_nodes_us": "sensor nodes, sorting, recording",
@@ -384,7 +384,7 @@ def stopwatch(groups: dict[str, list[tuple[Any, str]]]) -> Iterator[dict[str, fl
 def bench_breakdown(sc: Scenario, letter: str, tmp: Path, interface: str) -> dict[str, float]:
     """Per-cycle time of the physics, the robot devices and the controller's computation.
 
-    One instrumented lockstep run: physics = Plant.step + Plant.snapshot; drive
+    One instrumented lockstep run: physics = Plant.step + Plant.observe; drive
     firmware = DriveDevice.on_sync_into/on_rpdo/on_frame/tick_into; sensor models = the IMU/GNSS
     noise models' measure; robot nodes = the rest of EmulatedRobot.on_frame
     (sensor nodes, frame sorting, recording); controller = wheel law, trajectory,
@@ -404,7 +404,7 @@ def bench_breakdown(sc: Scenario, letter: str, tmp: Path, interface: str) -> dic
 
     sensors = type(EmulatedRobot(sc).sensor_models)
     groups = {
-        "physics": [(_Plant, "step"), (_Plant, "snapshot")],
+        "physics": [(_Plant, "step"), (_Plant, "observe")],  # snapshot calls observe
         "robot": [(EmulatedRobot, "on_frame")],
         "drives": [(DriveDevice, "on_sync_into"), (DriveDevice, "on_rpdo"),
                    (DriveDevice, "on_frame"), (DriveDevice, "tick_into")],

@@ -85,7 +85,7 @@ def test_whole_benchmark_on_a_tiny_workload(speed, tmp_path, capsys) -> None:
                  "lockstep on virtual, A", "lockstep on skidbench, A", "raw virtual bus",
                  "raw skidbench bus", "Simulated s per wall s", "Frames on virtual",
                  "Frames on skidbench", "full stack, controller A", "Where a lockstep cycle goes",
-                 "physics (Plant.step + snapshot)", "ports, frame dispatch, event loop",
+                 "physics (Plant.step + observe)", "ports, frame dispatch, event loop",
                  "direct loop + EKF, controller A", "Compiled kernel start-up", "Targets",
                  "Real time", "SYNC |period - Ts|", "missed cycles"):
         assert head in text, head
