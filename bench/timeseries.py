@@ -55,18 +55,22 @@ class Recorder:
         self._n = 0
 
     def _hold(self, data: np.ndarray) -> None:
-        """Keep ``data`` (C-contiguous float64) as the rows, and its bytes to pack rows into."""
+        """Keep ``data`` as the rows (C-contiguous float64: a copy if it is not), and its
+        bytes to pack rows into."""
+        data = np.ascontiguousarray(data, dtype=np.float64)
         self._data = data
         self._bytes = memoryview(data).cast("B")
 
     def __getstate__(self) -> dict:
-        """Pickled (campaign workers, copies) without the packer and the byte view."""
-        return {"columns": self.columns, "data": self._data, "n": self._n}
+        """Pickled (campaign workers, copies) without the packer, the byte view and the
+        rows allocated but not yet written."""
+        return {"columns": self.columns, "data": self._data[:self._n], "n": self._n}
 
     def __setstate__(self, state: dict) -> None:
         self.columns = list(state["columns"])
         self._pack_row = struct.Struct(f"{len(self.columns)}d").pack_into
-        self._hold(np.ascontiguousarray(state["data"]))
+        data = np.asarray(state["data"], dtype=np.float64)
+        self._hold(data if len(data) else np.empty((1, len(self.columns))))
         self._n = state["n"]
 
     def _room(self, rows: int) -> None:
@@ -85,7 +89,8 @@ class Recorder:
 
         A list or tuple of numbers is packed straight into the row's bytes as float64
         (struct: about half of numpy's conversion of a Python sequence), the values
-        numpy would store.
+        numpy would store; anything struct cannot pack (None, a numeric string) is
+        converted by numpy as before.
         """
         values = row if isinstance(row, _SEQUENCES) else list(row)
         width = len(self.columns)
@@ -97,7 +102,10 @@ class Recorder:
         if values.__class__ is np.ndarray:
             self._data[n] = values
         else:
-            self._pack_row(self._bytes, 8 * width * n, *values)
+            try:
+                self._pack_row(self._bytes, 8 * width * n, *values)
+            except struct.error:
+                self._data[n] = values
         self._n = n + 1
 
     def reserve(self, rows: int) -> np.ndarray:
@@ -127,7 +135,8 @@ class Recorder:
         return self._data[:self._n].copy()
 
     def view(self) -> np.ndarray:
-        """All rows as a read-only (rows, columns) view, no copy: valid until the next add."""
+        """All rows as a read-only (rows, columns) view, no copy: the rows now (it does
+        not show rows added later)."""
         rows = self._data[:self._n]
         rows.flags.writeable = False
         return rows
@@ -150,8 +159,8 @@ class Recorder:
         return {c: data[:, i] for i, c in enumerate(self.columns)}
 
     def column_views(self) -> dict[str, np.ndarray]:
-        """Column name -> read-only view of the recorded values (no copy; valid until the
-        next add). The columns of :meth:`arrays` without copying the rows first."""
+        """Column name -> read-only view of the recorded values (no copy; the rows now,
+        not those added later). The columns of :meth:`arrays` without copying the rows."""
         rows = self.view()
         return {c: rows[:, i] for i, c in enumerate(self.columns)}
 

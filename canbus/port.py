@@ -303,7 +303,12 @@ class CanPort:
         return entry
 
     def _make_own(self, fid: int) -> None:
-        """``fid`` is one of this node's own IDs from now on (its receive entry says so)."""
+        """``fid`` is one of this node's own IDs from now on (its receive entry says so).
+
+        Claim what another thread will send before it starts (the controller claims its
+        SYNC when built): an entry built by the receiving thread while that thread's
+        first send claims the ID could keep the old answer.
+        """
         self._own_ids.add(fid)
         entry = self._rx.get(fid)
         if entry is not None and entry is not _UNKNOWN:
@@ -391,7 +396,7 @@ class CanPort:
             ts = self.wall_clock()
         if self.echoes:
             self._remember(fid, bytes(data))
-        wire = WireData(data)  # the frame's own copy: the trace formats it later
+        wire = WireData(data)  # the frame's own copy, with the cheap deep copy a virtual bus takes
         self._bus_send(_wire_message(ts, fid, wire))
         if self._trace_write is not None:
             self._trace_write(ts, fid, wire, False)

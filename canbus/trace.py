@@ -177,9 +177,10 @@ class CandumpWriter(can.CanutilsLogWriter):
         ``data`` is copied: the caller may reuse it.
         """
         stamp, extend, length, identifier = self._hold
+        timestamp, size = float(timestamp), len(data)  # a bad argument raises here, ...
+        extend(data)  # ... or here, holding nothing: the arrays stay in step
         stamp(timestamp)
-        extend(data)
-        length(len(data))
+        length(size)
         identifier(arbitration_id)
         if len(self._ids) >= PENDING_FRAMES:
             self.write_pending()
@@ -195,10 +196,14 @@ class CandumpWriter(can.CanutilsLogWriter):
             lengths = np.fromiter(self._lengths, np.int64, n)
             size = int(lengths.sum())
             data = self._data[:size]
+            us = self._microseconds(stamps)
+            # written first, then let go: a batch whose write fails (a full disk, a
+            # second Ctrl-C) stays held for the next flush or the close
+            self.file.write(self._format(us, ids, lengths, data))
+            self._last_us = int(us[-1])
             for held, taken in ((self._stamps, n), (self._lengths, n), (self._ids, n),
                                 (self._data, size)):
                 del held[:taken]
-            self.file.write(self._format(self._microseconds(stamps), ids, lengths, data))
             self._written += n
 
     def _microseconds(self, stamps: array[float]) -> np.ndarray:
@@ -209,12 +214,11 @@ class CandumpWriter(can.CanutilsLogWriter):
         if us[0] < self._last_us:
             us[0] = self._last_us
         np.maximum.accumulate(us, out=us)
-        self._last_us = int(us[-1])
         return us
 
     def _write_other(self, msg: can.Message) -> None:
         self.write_pending()  # the lines before it first, and their last time
-        us = max(round(msg.timestamp * 1e6) + self._epoch_us, self._last_us)
+        us = max(round((msg.timestamp or 0.0) * 1e6) + self._epoch_us, self._last_us)
         self._last_us = us
         shifted = copy.copy(msg)
         shifted.timestamp = us / 1e6

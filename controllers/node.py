@@ -64,7 +64,7 @@ from controllers.cia402_master import (
 )
 from controllers.estimator import Estimator, PlatformEstimate, SensorSample
 from controllers.realtime import SPIN_S, SyncClock
-from controllers.trajectory import DesiredTrajectory
+from controllers.trajectory import DesiredSample, DesiredTrajectory
 from controllers.uncertainty import estimate_sd, nees3
 from controllers.wheel_law import ControlOutput, WheelController
 from dbc import (
@@ -888,11 +888,12 @@ class ControllerNode:
         self._gnss_fix = None
         return sample
 
-    def _log(self, k: int, t: float, d, out: ControlOutput, est: PlatformEstimate) -> None:
+    def _log(self, k: int, t: float, d: DesiredSample, out: ControlOutput,
+             est: PlatformEstimate) -> None:
         if self.record is None:
             return
         dv = self._drive_list
-        _, vx_d, Omega_d, _, _, X_d, Y_d, psi_d = d
+        _, vx_d, Omega_d, _, _, X_d, Y_d, psi_d = d  # DesiredSample's fields, in order
         u, omega_d, error, slip_hat = out[:4]
         self.record([self.syncs_sent - 1, t, X_d, Y_d, psi_d, vx_d, Omega_d, *omega_d,
                      *error, *u, *slip_hat, est.v_x, est.v_y, est.Omega,

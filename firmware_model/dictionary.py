@@ -80,8 +80,9 @@ def load_dictionary(eds: Path, node_id: int) -> ObjectDictionary:
     cache is keyed on the file's path, size and modification time: an edited EDS is parsed
     again.
     """
-    st = os.stat(eds)
-    return _parse(str(eds), st.st_size, st.st_mtime_ns, node_id)
+    path = os.path.realpath(eds)  # the same file whatever the working directory
+    st = os.stat(path)
+    return _parse(path, st.st_size, st.st_mtime_ns, node_id)
 
 
 @lru_cache(maxsize=32)

@@ -143,6 +143,57 @@ def test_a_message_without_a_timestamp_takes_the_last_one(tmp_path) -> None:
         "(0.000000) can0 181#01", "(0.250000) can0 181#01", "(0.250000) can0 181#01"]
 
 
+def test_an_extended_message_without_a_timestamp_takes_the_last_one(tmp_path) -> None:
+    path = tmp_path / "t.log"
+    with CandumpWriter(path) as writer:
+        writer.write_frame(0.25, 0x181, b"\x01")
+        msg = can.Message(arbitration_id=0x1ABCDE, data=b"\xAA", is_extended_id=True)
+        msg.timestamp = None
+        writer.on_message_received(msg)
+    lines = path.read_text().splitlines()
+    assert lines[0] == "(0.250000) can0 181#01"
+    assert lines[1].startswith("(0.250000) can0 001ABCDE#AA")
+
+
+def test_a_batch_whose_write_fails_stays_held(tmp_path) -> None:
+    """A write that raises (a full disk, a second Ctrl-C) loses no frame: the next flush
+    writes them, with the times they had."""
+    path = tmp_path / "t.log"
+    writer = CandumpWriter(path)
+    real_write, calls = writer.file.write, []
+
+    def failing_once(text: str) -> int:
+        calls.append(text)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return real_write(text)
+
+    writer.file.write = failing_once
+    writer.write_frame(0.5, 0x181, b"\x01")
+    writer.write_frame(0.7, 0x182, b"\x02")
+    with pytest.raises(KeyboardInterrupt):
+        writer.write_pending()
+    assert writer.frames == 2
+    writer.write_frame(0.6, 0x183, b"\x03")  # clamped to the last time, 0.7
+    writer.stop()
+    assert path.read_text().splitlines() == [
+        "(0.500000) can0 181#01", "(0.700000) can0 182#02", "(0.700000) can0 183#03"]
+
+
+def test_a_bad_frame_is_refused_and_the_next_ones_keep_their_times(tmp_path) -> None:
+    path = tmp_path / "t.log"
+    with CandumpWriter(path) as writer:
+        writer.write_frame(1.0, 0x181, b"\x01")
+        with pytest.raises(TypeError):
+            writer.write_frame(2.0, 0x182, None)  # type: ignore[arg-type]
+        with pytest.raises(TypeError):
+            writer.write_frame(None, 0x182, b"\x02")  # type: ignore[arg-type]
+        writer.write_frame(3.0, 0x183, b"\x03")
+        assert writer.frames == 2
+    assert path.read_text().splitlines() == ["(1.000000) can0 181#01",
+                                             "(3.000000) can0 183#03"]
+
+
 def test_the_data_is_copied_when_held(tmp_path) -> None:
     path = tmp_path / "t.log"
     data = bytearray(b"\x01\x02")

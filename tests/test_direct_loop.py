@@ -152,6 +152,28 @@ def test_recorder_packs_a_list_row_as_numpy_stores_it() -> None:
         assert len(twin) == len(rec) + 1 and len(rec) == len(rows)
 
 
+def test_recorder_takes_what_numpy_takes_and_ships_only_its_rows() -> None:
+    """None and numeric strings (struct refuses them) convert as numpy converts them; an
+    F-ordered array can be set as the rows; a pickle holds the written rows only."""
+    import pickle
+
+    rec = Recorder(["a", "b"])
+    rec.expect(1000)
+    rec.add([1.0, None])
+    rec.add(("2.5", 3))
+    assert rec.matrix().tobytes() == np.array([[1.0, np.nan], [2.5, 3.0]]).tobytes()
+    assert len(pickle.dumps(rec)) < 2000  # not the 1000 rows allocated
+    twin = pickle.loads(pickle.dumps(rec))
+    twin.add([4.0, 5.0])
+    assert twin.rows[1:] == [[2.5, 3.0], [4.0, 5.0]]
+    empty = pickle.loads(pickle.dumps(Recorder(["a", "b"])))
+    empty.add([1.0, 2.0])
+    assert empty.rows == [[1.0, 2.0]]
+    rec.rows = np.array([[1.0, 2.0], [3.0, 4.0]], order="F")
+    rec.add([5.0, 6.0])
+    assert rec.rows == [[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]
+
+
 def test_recorder_csv_format(tmp_path) -> None:
     rec = Recorder(["t", "x"])
     rec.add([0.1, math.pi])
