@@ -47,6 +47,18 @@ def _env() -> dict[str, str]:
     return env
 
 
+def _wait_for_lines(path, lines: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Block until the trace being written at ``path`` has ``lines`` lines (it is flushed
+    every 50 ms), so a signal lands in the control phase however slow the start-up is."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, "the run ended before it was interrupted"
+        if path.exists() and path.read_bytes().count(b"\n") >= lines:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path.name} did not reach {lines} lines in {timeout:g} s")
+
+
 def _local(tmp_path) -> list[str]:
     """The README's two-process bus: skidbench-unix on a channel of this test's own."""
     return ["--interface", "skidbench-unix", "--channel", str(tmp_path / "bus")]
@@ -219,7 +231,7 @@ def test_interrupting_a_run_stops_safely_and_keeps_everything(sig, tmp_path) -> 
     run = subprocess.Popen(CLI + ["run", "--controller", "B", "--mode", "realtime", "--quiet",
                                   "--out", str(tmp_path)],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    _wait_for_lines(tmp_path / "trace.partial.log", 1500, run)  # mid-run, whatever the load
     run.send_signal(sig)
     out, err = run.communicate(timeout=60)
     assert run.returncode == 130, err
