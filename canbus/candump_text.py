@@ -75,13 +75,9 @@ class CandumpFormatter:
               ) -> str:
         """The lines of frames (integer-microsecond times), in order: exactly
         ``"".join(candump_line(...))`` of each frame."""
-        if not len(ids):
-            return ""
-        lengths = _lengths(datas)
-        if lengths is None:
-            return self._line_at_a_time(np.asarray(us, np.int64), ids, datas)
-        return self.joined_lines(us, np.fromiter(ids, np.int64, len(ids)), lengths,
-                                 b"".join(datas))
+        n = len(ids)
+        return self.joined_lines(us, np.fromiter(ids, np.int64, n),
+                                 np.fromiter(map(len, datas), np.int64, n), b"".join(datas))
 
     def joined_lines(self, us: np.ndarray, ids: np.ndarray, lengths: np.ndarray,
                      joined: bytes | bytearray) -> str:
@@ -117,14 +113,6 @@ class CandumpFormatter:
         """The reference lines, for what the layout does not hold: an ID of 0x800 or more,
         data over MAX_DATA bytes (no CAN frame has either)."""
         return "".join(map(candump_line, us.tolist(), ids, datas, [self.channel] * len(ids)))
-
-
-def _lengths(datas: Sequence[bytes | bytearray]) -> np.ndarray | None:
-    """Each data field's length (None if one is 256 bytes or more)."""
-    try:
-        return np.frombuffer(bytearray(map(len, datas)), np.uint8)  # one C pass
-    except ValueError:
-        return None
 
 
 def _split(joined: bytes | bytearray, lengths: np.ndarray) -> list[bytes]:

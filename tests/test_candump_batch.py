@@ -133,26 +133,18 @@ def test_a_batch_taken_while_frames_are_written_loses_none(tmp_path, monkeypatch
 
 
 def test_a_message_without_a_timestamp_takes_the_last_one(tmp_path) -> None:
+    """Classic and extended alike (python-can's writer writes the extended ones)."""
     path = tmp_path / "t.log"
     with CandumpWriter(path) as writer:
-        for ts in (None, 0.25, None):
-            msg = can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False)
+        for ts, fid, extended in ((None, 0x181, False), (0.25, 0x181, False),
+                                  (None, 0x181, False), (None, 0x1ABCDE, True)):
+            msg = can.Message(arbitration_id=fid, data=b"\x01", is_extended_id=extended)
             msg.timestamp = ts
             writer.on_message_received(msg)
-    assert path.read_text().splitlines() == [
-        "(0.000000) can0 181#01", "(0.250000) can0 181#01", "(0.250000) can0 181#01"]
-
-
-def test_an_extended_message_without_a_timestamp_takes_the_last_one(tmp_path) -> None:
-    path = tmp_path / "t.log"
-    with CandumpWriter(path) as writer:
-        writer.write_frame(0.25, 0x181, b"\x01")
-        msg = can.Message(arbitration_id=0x1ABCDE, data=b"\xAA", is_extended_id=True)
-        msg.timestamp = None
-        writer.on_message_received(msg)
     lines = path.read_text().splitlines()
-    assert lines[0] == "(0.250000) can0 181#01"
-    assert lines[1].startswith("(0.250000) can0 001ABCDE#AA")
+    assert lines[:3] == [
+        "(0.000000) can0 181#01", "(0.250000) can0 181#01", "(0.250000) can0 181#01"]
+    assert lines[3].startswith("(0.250000) can0 001ABCDE#01")
 
 
 def test_a_batch_whose_write_fails_stays_held(tmp_path) -> None:
