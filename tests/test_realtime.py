@@ -46,7 +46,9 @@ def test_sync_clock_keeps_the_absolute_schedule_and_counts_what_it_missed() -> N
             done.set()
 
     clock = SyncClock(0.005, send, on_sync, fifo=False)
-    t0 = time.monotonic()
+    # the schedule starts 50 ms ahead, so the thread's own start-up on a loaded machine
+    # cannot skip the first SYNCs (the skip under test is the one after SYNC 10)
+    t0 = time.monotonic() + 0.05
     clock.start(t0, 1)
     assert done.wait(5.0)
     clock.stop()
