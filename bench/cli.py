@@ -192,15 +192,33 @@ def _check_trace_name(path: str) -> str:
     return path
 
 
-def _check_trace_path(path: str) -> str:
-    """A trace file a node can write: a format python-can writes, in a writable directory."""
-    _check_trace_name(path)
+def _trace_path(trace: str, out: str | None) -> Path:
+    """Where ``--trace`` writes: a bare file name (``t.blf``) inside ``--out`` when it is
+    given; a path with a directory part (``./t.blf``, ``runs/t.blf``, absolute) as written."""
+    if out is not None and Path(trace).name == trace:
+        return Path(out) / trace
+    return Path(trace)
+
+
+def _inside(path: Path, directory: str | None) -> bool:
+    """True if ``path`` is ``directory`` or below it (neither need exist yet)."""
+    if directory is None:
+        return False
+    return path.resolve().is_relative_to(Path(directory).resolve())
+
+
+def _check_trace_path(path: str | Path, out: str | None = None) -> Path:
+    """A trace file a node can write: a format python-can writes and reads, in a writable
+    directory (or one made with ``--out``: the trace's directory is ``out`` or below it)."""
+    _check_trace_name(str(path))
     parent = Path(path).parent
+    if _inside(parent, out):
+        return Path(path)
     if not parent.is_dir():
         raise UsageError(f"--trace {path}: directory {parent} does not exist")
     if not os.access(parent, os.W_OK):
         raise UsageError(f"--trace {path}: directory {parent} is not writable")
-    return path
+    return Path(path)
 
 
 def _reject_bus_options_for_direct(args: argparse.Namespace) -> None:
@@ -248,12 +266,13 @@ def _add_bus_args(p: argparse.ArgumentParser, mode_default: str = "lockstep",
         names = ("virtual, skidbench (in-process, fast), skidbench-unix, udp_multicast, "
                  "socketcan, pcan, kvaser, slcan, gs_usb, ...")
         default = f"configured, else {default_interface}"
-    g.add_argument("--interface", "--bus", dest="interface", metavar="NAME",
+    # the short forms are python-can's own (can.logger, can.player, can.viewer)
+    g.add_argument("-i", "--interface", "--bus", dest="interface", metavar="NAME",
                    help=f"python-can interface: {names} (default: {default})")
-    g.add_argument("--channel", metavar="NAME",
+    g.add_argument("-c", "--channel", metavar="NAME",
                    help="channel, e.g. can0, PCAN_USBBUS1, 0, /dev/ttyACM0 "
                         "(default: configured, else the interface's own)")
-    g.add_argument("--bitrate", type=_bitrate, metavar="BPS",
+    g.add_argument("-b", "--bitrate", type=_bitrate, metavar="BPS",
                    help="bit rate given to the interface and used for wire times and bus "
                         "load (default: configured, else the DBC's 1000000)")
     g.add_argument("--can-config", metavar="FILE",
@@ -272,7 +291,7 @@ def _add_estimator_arg(p: argparse.ArgumentParser) -> None:
 
 
 TRACE_FORMATS_HELP = (".log (candump -L), .asc, .blf, .csv, .trc, .db, .mf4 (needs "
-                      "python-can[mf4]), .txt; text ones also .gz")
+                      "python-can[mf4]); text ones also .gz (every one replayable)")
 
 
 def _add_trace_args(p: argparse.ArgumentParser, what: str) -> None:
@@ -431,10 +450,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError("the scenario's [[faults]] act on a bus run: drop --direct")
     if sc.faults:
         _check_faults(sc, bus[1])
-    trace_name = _check_trace_path(args.trace) if bus and args.trace else None
+    chosen = (_check_trace_path(_trace_path(args.trace, args.out), args.out)
+              if bus and args.trace else None)
     out = _out(args.out)
     if bus is not None:
-        trace = Path(trace_name) if trace_name else out / DEFAULT_TRACE
+        trace = chosen if chosen is not None else out / DEFAULT_TRACE
+        _out(trace.parent)  # a directory below --out is made with it
         bus = (*bus, trace)
     metrics, code, _ = _one(args, sc, letter, out, bus)
     _print_indexes(letter, metrics, _planned_seconds(sc))
@@ -583,11 +604,13 @@ def cmd_controller(args: argparse.Namespace) -> int:
     if args.reset_world and "BENCH_RESET" not in {m.name for m in codec.db.messages}:
         raise UsageError("--reset-world needs the bench-only frame BENCH_RESET in the DBC "
                          "(the packaged granite.dbc has it)")
-    if args.trace is not None:
-        _check_trace_path(args.trace)
+    chosen = (_check_trace_path(_trace_path(args.trace, args.out), args.out)
+              if args.trace is not None else None)
     estimator = make_estimator(sc, args.estimator)
     out = _out(args.out) if args.out else None
-    path = args.trace if args.trace is not None else (out / DEFAULT_TRACE if out else None)
+    path = chosen if chosen is not None else (out / DEFAULT_TRACE if out else None)
+    if path is not None:
+        _out(path.parent)  # a directory below --out is made with it
     bus = open_bus(settings)  # BusError: one line, before any trace file is made
     trace = open_trace(path, args.trace_channel, args.mode)
     log = Recorder(CONTROL_LOG_COLUMNS)
@@ -842,7 +865,8 @@ def add_run(sub: Subparsers) -> None:
     _add_scenario_args(p)
     _add_bus_args(p)
     _add_estimator_arg(p)
-    _add_trace_args(p, f"the trace of what the controller saw (default DIR/{DEFAULT_TRACE})")
+    _add_trace_args(p, f"the trace of what the controller saw (default DIR/{DEFAULT_TRACE}; a "
+                       "bare file name is written in DIR, a path with a directory as written)")
     p.add_argument("--controller", required=True, metavar="X", help="A, B, C or D")
     _add_fault_arg(p)
     _add_configure_arg(p)
@@ -892,7 +916,8 @@ def add_controller(sub: Subparsers) -> None:
     _add_bus_args(p, alone=True)
     _add_estimator_arg(p)
     _add_trace_args(p, f"the trace of what the controller saw (default DIR/{DEFAULT_TRACE} "
-                       "with --out, else none)")
+                       "with --out, else none; with --out a bare file name is written in DIR, "
+                       "a path with a directory as written)")
     p.add_argument("--controller", required=True, metavar="X", help="A, B, C or D")
     p.add_argument("--reset-world", action="store_true",
                    help="first reset the emulated robot (the bench-only BENCH_RESET frame: at "
@@ -917,7 +942,8 @@ def add_busload(sub: Subparsers) -> None:
     p = _command(sub, "busload", "bus load of the DBC's frames (worst-case stuffing)",
                  cmd_busload)
     p.add_argument("--rate", default="200", metavar="HZ", help="control rate (default 200)")
-    p.add_argument("--bitrate", metavar="BPS", help="bit rate (default: the DBC's, 1000000)")
+    p.add_argument("-b", "--bitrate", metavar="BPS",
+                   help="bit rate (default: the DBC's, 1000000)")
     _add_dbc_arg(p)
 
 

@@ -3,8 +3,10 @@
 The file name picks the format, as python-can's ``can.Logger`` does: ``.log``
 candump ``-L``, ``.asc`` (Vector ASCII), ``.blf`` (Vector binary), ``.csv``,
 ``.db`` (SQLite), ``.mf4`` (ASAM MDF, needs python-can's ``mf4`` extra:
-asammdf), ``.trc`` (PEAK), ``.txt`` (python-can's printer, for reading by
-people), each of the text ones also gzip-compressed (``.asc.gz``...).
+asammdf), ``.trc`` (PEAK), each of the text ones also gzip-compressed
+(``.asc.gz``...). Only formats python-can also reads are offered, so every trace
+the bench writes can be replayed: python-can's ``.txt`` printer, which it cannot
+read back, is refused.
 
 ``.log`` is written by :class:`CandumpWriter`, a ``can.CanutilsLogWriter``
 whose timestamps are exact integer microseconds (``1700000000.000065``, never
@@ -90,10 +92,19 @@ def _load_writer_plugins() -> None:
     _update_writer_plugins()
 
 
+@functools.cache
+def _readable() -> frozenset[str]:
+    """File extensions python-can reads (its readers and reader plugins), scanned once."""
+    from canbus.tracereader import reader_formats
+
+    return frozenset(reader_formats())
+
+
 def trace_formats() -> list[str]:
-    """File extensions python-can writes (its writers and writer plugins)."""
+    """File extensions python-can both writes and reads (writers, readers and their plugins):
+    the traces the bench writes and can replay."""
     _load_writer_plugins()
-    return sorted(MESSAGE_WRITERS)
+    return sorted(set(MESSAGE_WRITERS) & _readable())
 
 
 def trace_format(path: str | Path) -> str:
@@ -110,6 +121,9 @@ def trace_format(path: str | Path) -> str:
                          f"{listing}")
     gz = suffixes[-1] == ".gz"
     fmt = suffixes[-2] if gz and len(suffixes) > 1 else suffixes[-1]
+    if fmt in MESSAGE_WRITERS and fmt not in known:
+        raise TraceError(f"python-can writes {fmt} ({Path(path).name}) but cannot read it back, "
+                         f"so it could not be replayed; the bench writes {listing}")
     if fmt not in known:
         raise TraceError(f"no trace writer for {''.join(suffixes[-2:] if gz else suffixes[-1:])}"
                          f" ({Path(path).name}); python-can writes {listing}")

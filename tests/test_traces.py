@@ -47,7 +47,7 @@ def _same_indexes(a: dict, b: dict) -> None:
 # ----------------------------------------------------------------- format by name
 @pytest.mark.parametrize(("name", "fmt"), [
     ("t.log", ".log"), ("T.BLF", ".blf"), ("x/y/t.asc", ".asc"), ("t.csv", ".csv"),
-    ("t.trc", ".trc"), ("t.db", ".db"), ("t.txt", ".txt"), ("t.log.gz", ".log.gz"),
+    ("t.trc", ".trc"), ("t.db", ".db"), ("t.log.gz", ".log.gz"),
     ("run.2024.asc.gz", ".asc.gz")])
 def test_trace_format_follows_the_extension(name, fmt) -> None:
     assert trace_format(name) == fmt
@@ -55,11 +55,26 @@ def test_trace_format_follows_the_extension(name, fmt) -> None:
 
 @pytest.mark.parametrize(("name", "text"), [
     ("t.pcap", "no trace writer for .pcap"), ("trace", "has no extension"),
-    ("t.blf.gz", "cannot write .blf gzip-compressed"), ("t.gz", "no trace writer")])
+    ("t.blf.gz", "cannot write .blf gzip-compressed"), ("t.gz", "no trace writer"),
+    ("t.txt", "writes .txt .* but cannot read it back"),
+    ("t.txt.gz", "writes .txt .* but cannot read it back")])
 def test_trace_names_python_can_cannot_write(name, text) -> None:
     with pytest.raises(TraceError, match=text) as err:
         trace_format(name)
     assert "\n" not in str(err.value)
+
+
+def test_every_offered_format_is_one_python_can_reads() -> None:
+    """What the bench writes it can replay: the offered formats are python-can's readers'."""
+    from can.io.logger import MESSAGE_WRITERS
+
+    from canbus.trace import trace_formats
+    from canbus.tracereader import reader_formats
+
+    offered = set(trace_formats())
+    assert offered <= set(reader_formats()) and offered <= set(MESSAGE_WRITERS)
+    assert {".log", ".asc", ".blf", ".csv", ".trc", ".db"} <= offered
+    assert ".txt" in MESSAGE_WRITERS and ".txt" not in offered
 
 
 @pytest.mark.skipif(HAS_MF4, reason="asammdf is installed: .mf4 is writable here")

@@ -161,7 +161,7 @@ def test_the_installed_commands_say_their_version(venv, elsewhere) -> None:
 
 def test_a_short_bus_run_from_the_installed_wheel(venv, elsewhere) -> None:
     sets = [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
-    done = run(["skidbench", "run", "--controller", "B", "--interface", "virtual", "--quiet",
+    done = run(["skidbench", "run", "--controller", "B", "-i", "virtual", "--quiet",
                 "--out", "runs/b", *sets], elsewhere, clean_env(venv))
     assert done.returncode == 0, done.stderr[-3000:]
     metrics = json.loads((elsewhere / "runs" / "b" / "metrics.json").read_text())
