@@ -287,7 +287,10 @@ def test_the_documented_command_runs(index, workdirs, tmp_path_factory, monkeypa
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(cwd))
     peers = [_start_peer(p, cwd) for p in ex.peers]
     try:
-        code = main(shorten(ex.argv))
+        try:
+            code = main(shorten(ex.argv))
+        except SystemExit as stop:  # argparse's own exits: --version, --help
+            code = stop.code if isinstance(stop.code, int) else 2
     finally:
         for peer in peers:
             peer.send_signal(signal.SIGTERM)
