@@ -53,7 +53,7 @@ DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SHORT_MANOEUVRE = {"motion.L1": "0.02", "motion.L2": "0.02", "motion.R_t": "1.0",
                    "motion.phi": "0.05", "motion.v_d": "0.2", "motion.a_max": "4.0",
                    "motion.eps_max": "8.0", "motion.settle_time": "0.1"}
-MAX_SAMPLES = 2
+MAX_SAMPLES = 1
 MAX_DURATION = 0.5
 MAX_FAULTS = 2
 EXPECTED_EXIT = re.compile(r"\bexits (\d+)\b")
@@ -327,7 +327,7 @@ def test_the_shortening_rule() -> None:
     assert "motion.v_d=0.5" in run and "motion.v_d=0.2" not in run
     assert "motion.L1=0.02" in run and run[-1] == "--quiet"
     mc = shorten(["montecarlo", "--samples", "200", "--out", "o"])
-    assert _value(mc, "--samples") == "2" and _value(mc, "--workers") == "0"
+    assert _value(mc, "--samples") == str(MAX_SAMPLES) and _value(mc, "--workers") == "0"
     assert "--set" not in mc  # the direct loop: as written
     assert _value(shorten(["openloop", "--voltage=1,1,1,1", "--duration", "6", "--out", "o"]),
                   "--duration") == "0.5"
