@@ -21,16 +21,26 @@ from firmware_model.gnss import GnssConfig
 from firmware_model.imu import ImuConfig
 
 
-def evaluate(sc: Scenario, controller: str, *, imu: ImuConfig | None = None,
-             gnss: GnssConfig | None = None, seed: int | None = None,
-             imu_sampling: str = "mean", ekf_changes: dict[str, Any] | None = None
-             ) -> tuple[RunResult, dict[str, Any]]:
-    """One closed-loop run through the EKF: the run and the estimator's scores."""
+def probed_run(sc: Scenario, controller: str, *, imu: ImuConfig | None = None,
+               gnss: GnssConfig | None = None, seed: int | None = None,
+               imu_sampling: str = "mean", ekf_changes: dict[str, Any] | None = None
+               ) -> tuple[RunResult, EstimatorProbe]:
+    """One closed-loop run through the EKF: the run and the probe that scored the EKF."""
     sensors = SimulatedSensors.from_scenario(sc, imu, gnss, seed=seed, imu_sampling=imu_sampling)
     ekf = EkfEstimator(ekf_config_for(sensors.imu_cfg, sensors.gnss_cfg, sc.control.Ts,
                                       sensors.imu_sampling, **(ekf_changes or {})))
     probe = EstimatorProbe(ekf, sc.robot.geometry)
     result = run_direct(sc, controller, estimator=probe, sensors=sensors)
+    return result, probe
+
+
+def evaluate(sc: Scenario, controller: str, *, imu: ImuConfig | None = None,
+             gnss: GnssConfig | None = None, seed: int | None = None,
+             imu_sampling: str = "mean", ekf_changes: dict[str, Any] | None = None
+             ) -> tuple[RunResult, dict[str, Any]]:
+    """One closed-loop run through the EKF: the run and the estimator's scores."""
+    result, probe = probed_run(sc, controller, imu=imu, gnss=gnss, seed=seed,
+                               imu_sampling=imu_sampling, ekf_changes=ekf_changes)
     return result, probe.summary()
 
 
