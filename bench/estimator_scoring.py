@@ -11,13 +11,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controllers.config import Geometry
 from controllers.estimator import PlatformEstimate, SensorSample
+from controllers.uncertainty import chi2_quantile
 
 if TYPE_CHECKING:
     from controllers.ekf import EkfEstimator
@@ -29,17 +29,10 @@ COMPONENTS = ("vx", "vy", "Omega")
 """The velocity components scored one by one (the first three states of the EKF)."""
 
 
-@lru_cache(maxsize=16)
 def chi2_bound(probability: float, dof: int) -> float:
-    """The chi-square quantile ``probability`` for ``dof`` degrees of freedom.
-
-    chi2 with k dof is Gamma(k/2, scale 2), so its quantile is 2 P^-1(k/2, p) with
-    P^-1 the inverse regularised lower incomplete gamma function (the formula
-    scipy.stats.chi2.ppf evaluates; scipy.special, not the slow scipy.stats).
-    """
-    from scipy.special import gammaincinv
-
-    return float(2.0 * gammaincinv(0.5 * dof, probability))
+    """The chi-square quantile ``probability`` for ``dof`` degrees of freedom (cached:
+    controllers.uncertainty.chi2_quantile, from scipy.special, not the slow scipy.stats)."""
+    return chi2_quantile(probability, dof)
 
 
 def consistency(err: np.ndarray, sd: np.ndarray, nees3: np.ndarray) -> dict[str, Any]:

@@ -332,13 +332,65 @@ def _estimate_panel(ax: Axes, cols: Columns, t: np.ndarray, xlabel: str, est: st
     ax.legend(loc="best", fontsize=8)
 
 
+def _consistency_panels(ax_z: Axes, ax_n: Axes, cols: Columns, t: np.ndarray, xlabel: str,
+                        phases: Phases) -> None:
+    """Normalised errors z = e/σ of v_x, v_y, Ω with the ±1.96 (95 %) bounds, and NEES₃
+    with its χ²₃ 95 % bound and its mean 3, each with the run's mean NEES noted."""
+    from bench.estimator_scoring import NEES_PROBABILITY, chi2_bound
+
+    b1, b3 = math.sqrt(chi2_bound(NEES_PROBABILITY, 1)), chi2_bound(NEES_PROBABILITY, 3)
+    ax_z.set_title("(g) normalised errors z = (estimate − truth) / σ", fontsize=10.5)
+    notes = []
+    for k, label, color in (("vx", "v_x", "#1f77b4"), ("vy", "v_y", "#2ca02c"),
+                            ("Omega", "Ω", "#ff7f0e")):
+        e, y, s = (_col(cols, c, t.size) for c in (f"{k}_hat", k, f"{k}_hat_sd"))
+        if e is None or y is None or s is None or not np.any(np.isfinite(s)):
+            continue
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = (e - y) / s
+        ax_z.plot(t, z, lw=0.8, color=color, label=f"z of {label}")
+        fin = np.isfinite(z)
+        notes.append(f"mean z² {label} {np.mean(z[fin] ** 2):.2f}")
+    if not notes:
+        _note(ax_z, "no σ available")
+    else:
+        for sign in (-1, 1):
+            ax_z.axhline(sign * b1, color="k", ls=":", lw=1.0)
+        ax_z.text(0.99, 0.02, " · ".join(notes) + f"   (1 expected; dotted ±{b1:.2f}: 95 %)",
+                  transform=ax_z.transAxes, ha="right", va="bottom", fontsize=8.5)
+        ax_z.legend(loc="upper right", fontsize=8.5, ncol=3)
+    ax_z.set_xlabel(xlabel)
+    ax_z.set_ylabel("z (–)")
+    ax_z.grid(True, lw=0.4, alpha=0.6)
+    _shade_phases(ax_z, phases)
+    ax_n.set_title("(h) NEES₃ of (v_x, v_y, Ω) and its χ²₃ bound", fontsize=10.5)
+    n3 = _col(cols, "nees3", t.size)
+    if n3 is None or not np.any(np.isfinite(n3)):
+        _note(ax_n, "no NEES: the estimator gives no covariance")
+    else:
+        fin = np.isfinite(n3)
+        ax_n.semilogy(t, np.where(fin, np.maximum(n3, 1e-4), np.nan), lw=0.8, color="#9467bd",
+                      label="NEES₃")
+        ax_n.axhline(b3, color="k", ls=":", lw=1.0, label=f"χ²₃ 95 % bound {b3:.2f}")
+        ax_n.axhline(3.0, color="k", ls="--", lw=0.8, label="mean of χ²₃ (3)")
+        ax_n.text(0.99, 0.02, f"mean {np.mean(n3[fin]):.2f}, {np.mean(n3[fin] <= b3):.1%} "
+                  "within the bound", transform=ax_n.transAxes, ha="right", va="bottom",
+                  fontsize=8.5)
+        ax_n.legend(loc="upper right", fontsize=8.5, ncol=3)
+    ax_n.set_xlabel(xlabel)
+    ax_n.set_ylabel("NEES₃ (–)")
+    ax_n.grid(True, lw=0.4, alpha=0.6)
+    _shade_phases(ax_n, phases)
+
+
 def plot_estimator(cols: Columns, name: str, phases: Phases, out: str | Path) -> Path:
-    """Estimates against plant truth: v_x, Ω and the four slip velocities, ±2σ bands.
+    """Estimates against plant truth: v_x, Ω and the four slip velocities, ±2σ bands;
+    the consistency of (v_x, v_y, Ω): normalised errors and NEES₃ with their χ² bounds.
 
     The slip estimate is the controller's filtered, bounded ŝ_ix (shat); truth is sx.
     """
     t, xlabel = _time(cols)
-    fig, axs = plt.subplots(3, 2, figsize=(14, 10.5), layout="constrained")
+    fig, axs = plt.subplots(4, 2, figsize=(14, 14), layout="constrained")
     fig.suptitle(f"Controller {name}: estimates vs plant truth (slip panels laid out "
                  "as the wheels: front row on top)", fontsize=13)
     a = axs.ravel()
@@ -352,6 +404,7 @@ def plot_estimator(cols: Columns, name: str, phases: Phases, out: str | Path) ->
                         f"({'cdef'[j]}) slip velocity s_{j + 1}x, wheel {WHEEL_LABELS[j]}",
                         f"s_{j + 1}x (m/s)", WHEEL_COLORS[j], phases,
                         r"$\hat{s}$ (filtered, bounded)")
+    _consistency_panels(a[6], a[7], cols, t, xlabel, phases)
     if phases:
         fig.legend(handles=_phase_handles(phases), loc="outside lower center", ncol=3,
                    fontsize=9.5, frameon=False)

@@ -3,22 +3,23 @@
 Runs once per control cycle inside the controller and sees only what the bus
 carries (docs/ESTIMATOR.md has the derivation of every model and noise).
 
-State (10), in {A} / {0} as docs/MODEL.md, ordered so that the bench's ±2σ bands
+State (13), in {A} / {0} as docs/MODEL.md, ordered so that the bench's ±2σ bands
 read cov[0:3, 0:3]:
 
-    x = [v_x, v_y, Omega, X, Y, psi, Omega_dot, b_gz, b_ax, b_ay]
+    x = [v_x, v_y, Omega, X, Y, psi, Omega_dot, b_gz, b_ax, b_ay, k_ax, k_ay, k_gz]
 
 * prediction: the accelerometer is the input. With f the measured specific
-  force at the IMU point P = (imu_x, imu_y) and b_a its bias,
-  a_A = f - b_a - Omega_dot z x r_AP + Omega^2 r_AP,
+  force at the IMU point P = (imu_x, imu_y), b_a its bias and k_a its scale-factor
+  error (f = (1 + k_a) f_true + b_a), f_true = (f - b_a)(1 - k_a) to first order and
+  a_A = f_true - Omega_dot z x r_AP + Omega^2 r_AP,
   v_x' = a_Ax + Omega v_y, v_y' = a_Ay - Omega v_x, pose kinematics of A,
   Omega' = Omega_dot, Omega_dot a random walk (angular jerk white noise), biases
-  random walks. Integrated with Heun's method over the cycle: with
+  random walks, scale factors random constants. Integrated with Heun's method over the cycle: with
   ``imu_sampling="mean"`` (an IMU that reports the mean over its sample period)
   this cycle's sample is held over the cycle, with "instant" the samples of the
   previous and of this cycle are the inputs at the two ends.
-* updates: the gyro z = Omega + b_gz every cycle (for "mean" samples the mean
-  over the cycle, Omega - Omega_dot Ts/2 + b_gz); GNSS antenna velocity
+* updates: the gyro z = (1 + k_gz) Omega + b_gz every cycle (for "mean" samples
+  Omega is the mean over the cycle, Omega - Omega_dot Ts/2); GNSS antenna velocity
   R(psi) (v + Omega z x l) and position (X, Y) + R(psi) l at 10 Hz, each behind a
   chi-square innovation gate; a zero-velocity update (v = 0, Omega = 0) while all
   four encoders read standstill, gated as well.
@@ -49,17 +50,18 @@ from typing import Any
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.linalg.lapack import dpotrf
-from scipy.stats import chi2
 
 from controllers.config import Geometry
 from controllers.estimator import PlatformEstimate, SensorSample
+from controllers.uncertainty import chi2_quantile
 
 DEG = math.pi / 180.0
 MICRO_G = 1e-6 * 9.80665
 
-VX, VY, OM, PX, PY, PSI, OMD, BG, BAX, BAY = range(10)
-N_STATE = 10
-STATE_NAMES = ("v_x", "v_y", "Omega", "X", "Y", "psi", "Omega_dot", "b_gz", "b_ax", "b_ay")
+VX, VY, OM, PX, PY, PSI, OMD, BG, BAX, BAY, KAX, KAY, KG = range(13)
+N_STATE = 13
+STATE_NAMES = ("v_x", "v_y", "Omega", "X", "Y", "psi", "Omega_dot", "b_gz", "b_ax", "b_ay",
+               "k_ax", "k_ay", "k_gz")
 
 
 @dataclass(frozen=True)
@@ -84,29 +86,38 @@ class EkfConfig:
     accel_bias_max: float = 0.02  # m/s^2, prior: uniform in +-max
     accel_bias_rw: float = 1e-4  # m/s^2/sqrt(s)
     accel_lsb: float = 0.0005  # m/s^2
-    scale_factor_max: float = 0.002  # -, treated as extra white noise of its sigma
+    # m/s^2: a specific-force sample beyond this (the DBC's IMU_ACCEL range) is not a
+    # reading (treated as missing: it would enter the scale-factor Jacobian)
+    accel_range: float = 16.384
+    gyro_range: float = 6.5536  # rad/s, likewise (IMU_GYRO's range; beyond: skipped)
+    scale_factor_max: float = 0.002  # -, prior of the scale-factor states: uniform in +-max
     # GNSS (defaults = firmware_model.gnss.GnssConfig defaults)
     gnss_vel_sigma: float = 0.02  # m/s
     gnss_pos_sigma: float = 0.02  # m
     gnss_vel_lsb: float = 0.001  # m/s
     gnss_pos_lsb: float = 0.001  # m
-    # process model
-    angular_jerk_psd: float = 2.0  # rad/s^2/sqrt(s): white angular jerk driving Omega_dot
-    # m/s^2/sqrt(Hz): unmodelled acceleration; None: 0.002 for "mean" IMU samples,
+    # process model (docs/ESTIMATOR.md derives each)
+    # rad/s^2/sqrt(s): white angular jerk driving Omega_dot; the paper manoeuvre's yaw
+    # acceleration steps (4 of eps_max = 2 rad/s^2 in 12.2 s) as a jump process, sqrt(nu) eps
+    angular_jerk_psd: float = 1.15
+    # m/s^2/sqrt(Hz): unmodelled acceleration; None: 0 for "mean" IMU samples (the
+    # prediction's discretisation residual is 1e-9 m/s a step, 1e-4 of the noise),
     # 0.02 for "instant" ones (the plant's stiff contact forces alias between samples)
     accel_model_psd: float | None = None
-    position_psd: float = 0.001  # m/sqrt(s): unmodelled position motion
+    position_psd: float = 0.0  # m/sqrt(s): unmodelled position motion (none: exact kinematics)
     # innovation gate and stationarity
     gate_probability: float = 0.9999  # chi-square gate of GNSS and ZUPT innovations (1: off)
     gate_reset_after: int = 10  # this many rejections in a row: re-open the gate
     zupt_wheel_speed: float = 0.01  # rad/s; all |omega_i| below: standstill (0: off)
     zupt_sigma_v: float = 0.002  # m/s
     zupt_sigma_omega: float = 0.0005  # rad/s
-    # initial state: robot at rest at the origin, heading along X
+    # initial state: robot at rest at the origin, heading along X. The ground frame {0}
+    # is the start pose of A, so the pose is known; its sigmas are floors that keep P
+    # positive definite, far below what the sensors resolve.
     init_vel_sigma: float = 0.01  # m/s
     init_omega_sigma: float = 0.005  # rad/s
-    init_pos_sigma: float = 0.02  # m
-    init_psi_sigma: float = 0.005  # rad
+    init_pos_sigma: float = 0.001  # m
+    init_psi_sigma: float = 0.0001  # rad
     init_omega_dot_sigma: float = 0.1  # rad/s^2
 
     def __post_init__(self) -> None:
@@ -127,7 +138,7 @@ class EkfConfig:
         """The unmodelled-acceleration density in use (m/s^2/sqrt(Hz))."""
         if self.accel_model_psd is not None:
             return self.accel_model_psd
-        return 0.002 if self.imu_sampling == "mean" else 0.02
+        return 0.0 if self.imu_sampling == "mean" else 0.02
 
     @property
     def latency_cycles(self) -> int:
@@ -202,22 +213,21 @@ class EkfEstimator:
         """Build the filter at rest at the origin."""
         self.cfg = cfg if cfg is not None else EkfConfig()
         c = self.cfg
-        self._gate2 = float(chi2.ppf(c.gate_probability, 2))
-        self._gate3 = float(chi2.ppf(c.gate_probability, 3))
+        self._gate2 = chi2_quantile(c.gate_probability, 2)
+        self._gate3 = chi2_quantile(c.gate_probability, 3)
         self._R_vel = np.eye(2) * (c.gnss_vel_sigma ** 2 + c.gnss_vel_lsb ** 2 / 12.0)
         self._R_pos = np.eye(2) * (c.gnss_pos_sigma ** 2 + c.gnss_pos_lsb ** 2 / 12.0)
-        self._r_gyro = (c.gyro_noise_density ** 2 / c.Ts + c.gyro_lsb ** 2 / 12.0)
+        self._R_gyro = np.array([[c.gyro_noise_density ** 2 / c.Ts + c.gyro_lsb ** 2 / 12.0]])
         self._R_zupt = np.diag([c.zupt_sigma_v ** 2, c.zupt_sigma_v ** 2,
                                 c.zupt_sigma_omega ** 2])
         self._H_zupt = np.zeros((3, N_STATE))
         self._H_zupt[0, VX] = self._H_zupt[1, VY] = self._H_zupt[2, OM] = 1.0
         self._z_zupt = np.zeros((3, 1))
         self._eye = np.eye(N_STATE)
-        self._gyro_H: dict[float, np.ndarray] = {}  # per step length (Omega_dot term)
         self._Q_base: dict[float, np.ndarray] = {}  # the parts of Q that depend on dt only
         self._q_a = (c.accel_noise_density ** 2 + c.accel_model ** 2
                      + c.accel_lsb ** 2 / 12.0 * c.Ts)
-        self._sf2 = c.scale_factor_max ** 2 / 3.0
+        self._gyro_lever = 0.5 if c.imu_sampling == "mean" else 0.0  # of dt: mean-rate model
         self.reset()
 
     # ------------------------------------------------------------------ protocol
@@ -237,6 +247,7 @@ class EkfEstimator:
         sd[OMD] = c.init_omega_dot_sigma
         sd[BG] = c.gyro_bias_max / math.sqrt(3.0)
         sd[[BAX, BAY]] = c.accel_bias_max / math.sqrt(3.0)
+        sd[[KAX, KAY, KG]] = c.scale_factor_max / math.sqrt(3.0)
         self.kf.P = np.diag(np.maximum(sd, 1e-9) ** 2)
         if x0 is not None:
             self.kf.x = np.asarray(x0, dtype=float).reshape(N_STATE, 1).copy()
@@ -268,6 +279,8 @@ class EkfEstimator:
         t = float(sample.t)
         u1, u_ok = self._accel(sample.imu_accel)
         gyro = _finite_component(sample.imu_gyro, 2)
+        if not abs(gyro) <= c.gyro_range:
+            gyro = math.nan
         if self._t is None:
             dt = 0.0
         else:
@@ -290,12 +303,12 @@ class EkfEstimator:
     # ------------------------------------------------------------------ outputs
     @property
     def x(self) -> np.ndarray:
-        """Current state vector (copy, shape (10,))."""
+        """Current state vector (copy, shape (N_STATE,))."""
         return self.kf.x[:, 0].copy()
 
     @property
     def P(self) -> np.ndarray:
-        """Current state covariance (copy, 10 x 10)."""
+        """Current state covariance (copy, N_STATE x N_STATE)."""
         return self.kf.P.copy()
 
     def estimate(self) -> PlatformEstimate:
@@ -348,7 +361,7 @@ class EkfEstimator:
     @staticmethod
     def nees_bound(dof: int, probability: float = 0.95) -> float:
         """Upper chi-square bound of a single-run NEES with ``dof`` degrees of freedom."""
-        return float(chi2.ppf(probability, dof))
+        return chi2_quantile(probability, dof)
 
     def counters(self) -> dict[str, int]:
         """All event counters."""
@@ -361,59 +374,66 @@ class EkfEstimator:
     def _f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Continuous-time state derivative for the specific force ``u`` = (f_x, f_y)."""
         c = self.cfg
-        vx, vy, om, _, _, psi, omd, _, bax, bay = x[:, 0].tolist()  # state order
+        vx, vy, om, _, _, psi, omd, _, bax, bay, kax, kay, _ = x[:, 0].tolist()  # state order
         fx, fy = u.tolist()
         px, py = c.imu_x, c.imu_y
-        ax = fx - bax + omd * py + om * om * px
-        ay = fy - bay - omd * px + om * om * py
+        ax = (fx - bax) * (1.0 - kax) + omd * py + om * om * px
+        ay = (fy - bay) * (1.0 - kay) - omd * px + om * om * py
         cs, sn = math.cos(psi), math.sin(psi)
         d = [ax + om * vy, ay - om * vx, omd, vx * cs - vy * sn, vx * sn + vy * cs, om,
-             0.0, 0.0, 0.0, 0.0]  # in state order
+             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # in state order
         return np.array(d).reshape(N_STATE, 1)
 
-    def _A(self, x: np.ndarray) -> np.ndarray:
-        """Jacobian of ``_f`` with respect to the state."""
+    def _A(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Jacobian of ``_f`` with respect to the state, for the specific force ``u``."""
         c = self.cfg
-        vx, vy, om, _, _, psi = x[:6, 0].tolist()  # state order
+        vx, vy, om, _, _, psi, _, _, bax, bay, kax, kay, _ = x[:, 0].tolist()  # state order
+        fx, fy = u.tolist()
         px, py = c.imu_x, c.imu_y
         cs, sn = math.cos(psi), math.sin(psi)
         A = np.zeros((N_STATE, N_STATE))
         A[VX, VY] = om
         A[VX, OM] = vy + 2.0 * om * px
         A[VX, OMD] = py
-        A[VX, BAX] = -1.0
+        A[VX, BAX] = -(1.0 - kax)
+        A[VX, KAX] = -(fx - bax)
         A[VY, VX] = -om
         A[VY, OM] = -vx + 2.0 * om * py
         A[VY, OMD] = -px
-        A[VY, BAY] = -1.0
+        A[VY, BAY] = -(1.0 - kay)
+        A[VY, KAY] = -(fy - bay)
         A[OM, OMD] = 1.0
         A[PX, VX], A[PX, VY], A[PX, PSI] = cs, -sn, -vx * sn - vy * cs
         A[PY, VX], A[PY, VY], A[PY, PSI] = sn, cs, vx * cs - vy * sn
         A[PSI, OM] = 1.0
         return A
 
-    def _Q(self, dt: float, u: np.ndarray, u_ok: bool) -> np.ndarray:
+    def _Q(self, dt: float, u_ok: bool) -> np.ndarray:
         """Discrete process noise of one step of length ``dt``."""
         base = self._Q_base.get(dt)
         if base is None:
             base = self._Q_base[dt] = self._Q_of_dt(dt)
-        Q = base.copy()
-        Ts, q_a, sf2 = self.cfg.Ts, self._q_a, self._sf2
-        Q[VX, VX] = (q_a + sf2 * float(u[0]) ** 2 * Ts) * dt
-        Q[VY, VY] = (q_a + sf2 * float(u[1]) ** 2 * Ts) * dt
-        if not u_ok:  # no IMU sample: the held input may be off by a few m/s^2
-            Q[VX, VX] += 1.0 * dt * dt
-            Q[VY, VY] += 1.0 * dt * dt
+        if u_ok:
+            return base
+        Q = base.copy()  # no IMU sample: the held input may be off by a few m/s^2
+        Q[VX, VX] += 1.0 * dt * dt
+        Q[VY, VY] += 1.0 * dt * dt
         return Q
 
     def _Q_of_dt(self, dt: float) -> np.ndarray:
-        """The entries of Q that depend on the step length only (angular jerk, walks)."""
+        """Q of a step with a valid IMU sample: it depends on the step length only.
+
+        White specific-force noise (the sensor's density, its quantisation as white noise
+        of variance LSB^2/12 a sample, the model's residual), angular jerk, position
+        floor and bias random walks; the scale factors are constants (no noise).
+        """
         c = self.cfg
         Q = np.zeros((N_STATE, N_STATE))
         qj = c.angular_jerk_psd ** 2
         Q[OM, OM] = qj * dt ** 3 / 3.0
         Q[OM, OMD] = Q[OMD, OM] = qj * dt ** 2 / 2.0
         Q[OMD, OMD] = qj * dt
+        Q[VX, VX] = Q[VY, VY] = self._q_a * dt
         Q[PX, PX] = Q[PY, PY] = c.position_psd ** 2 * dt
         Q[BG, BG] = c.gyro_bias_rw ** 2 * dt
         Q[BAX, BAX] = Q[BAY, BAY] = c.accel_bias_rw ** 2 * dt
@@ -425,9 +445,9 @@ class EkfEstimator:
         dt = cyc.dt
         kf = self.kf
         u_mid = 0.5 * (cyc.u0 + cyc.u1)
-        Adt = self._A(kf.x) * dt
+        Adt = self._A(kf.x, u_mid) * dt
         kf.F = self._eye + Adt + 0.5 * Adt @ Adt
-        kf.Q = self._Q(dt, u_mid, cyc.u_ok)
+        kf.Q = self._Q(dt, cyc.u_ok)
         kf.predict_lean((cyc.u0, cyc.u1, dt))
 
     # ------------------------------------------------------------------ one cycle
@@ -444,19 +464,19 @@ class EkfEstimator:
         cyc.x, cyc.P = self.kf.x, self.kf.P  # never changed in place: references suffice
 
     def _update_gyro(self, z: float, dt: float) -> None:
-        """Gyro z = Omega + b_gz (instant) or its mean over the cycle, Omega - Omega_dot dt/2."""
-        c = self.cfg
-        r = self._r_gyro + c.scale_factor_max ** 2 / 3.0 * z * z
-        H = self._gyro_H.get(dt)
-        if H is None:
-            H = np.zeros((1, N_STATE))
-            H[0, OM] = H[0, BG] = 1.0
-            if c.imu_sampling == "mean":
-                H[0, OMD] = -0.5 * dt
-            if len(self._gyro_H) > 64:
-                self._gyro_H.clear()
-            self._gyro_H[dt] = H
-        self.kf.update_lean(np.array([[z]]), H, H @ self.kf.x, np.array([[r]]))
+        """Gyro z = (1 + k_gz) Omega_s + b_gz, Omega_s the rate at the sample (instant) or
+        its mean over the cycle, Omega - Omega_dot dt/2."""
+        x = self.kf.x
+        c = self._gyro_lever * dt
+        gain = 1.0 + float(x[KG, 0])
+        rate = float(x[OM, 0]) - c * float(x[OMD, 0])
+        H = np.zeros((1, N_STATE))
+        H[0, OM] = gain
+        H[0, OMD] = -c * gain
+        H[0, BG] = 1.0
+        H[0, KG] = rate
+        hx = np.array([[gain * rate + float(x[BG, 0])]])
+        self.kf.update_lean(np.array([[z]]), H, hx, self._R_gyro)
         self.gyro_updates += not self._replaying
 
     def _update_zupt(self) -> None:
@@ -476,8 +496,9 @@ class EkfEstimator:
         return all(math.isfinite(w) and abs(w) < lim for w in omega)
 
     def _accel(self, a: Sequence[float] | None) -> tuple[np.ndarray, bool]:
-        if a is not None and len(a) >= 2 and math.isfinite(a[0]) and math.isfinite(a[1]):
-            return np.array([float(a[0]), float(a[1])]), True
+        lim = self.cfg.accel_range
+        if a is not None and len(a) >= 2 and abs(a[0]) <= lim and abs(a[1]) <= lim:
+            return np.array([float(a[0]), float(a[1])]), True  # NaN fails the comparison
         self.imu_missing += 1
         return self._last_u.copy(), False
 

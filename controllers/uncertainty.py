@@ -9,11 +9,25 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 
 from controllers.config import Geometry
 from controllers.estimator import PlatformEstimate
+
+
+@lru_cache(maxsize=32)
+def chi2_quantile(probability: float, dof: int) -> float:
+    """The chi-square quantile ``probability`` for ``dof`` degrees of freedom.
+
+    chi2 with k dof is Gamma(k/2, scale 2), so its quantile is 2 P^-1(k/2, p), P^-1 the
+    inverse regularised lower incomplete gamma function: the formula scipy.stats.chi2.ppf
+    evaluates, here from scipy.special (scipy.stats is slow to import).
+    """
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(0.5 * dof, probability))
 
 
 def velocity_sd(cov3: np.ndarray, wheel_y: Sequence[float]) -> np.ndarray:

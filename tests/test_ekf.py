@@ -376,11 +376,11 @@ def test_closed_loop_with_latency_dropout_and_outlier(scenario, closed_loop) -> 
 
 
 def test_the_cached_chi2_bound_is_scipys_quantile() -> None:
-    """estimator_metrics' NEES bound: scipy's chi-square quantile, computed once per argument."""
-    from scipy.stats import chi2
-
+    """The NEES bounds and gates (scipy.special's formula): scipy.stats' chi-square quantile,
+    computed once per argument."""
     from bench.estimator_scoring import chi2_bound
+    from controllers.uncertainty import chi2_quantile
 
-    for p, dof in ((0.95, 3), (0.99, 6), (0.95, 3)):
-        assert chi2_bound(p, dof) == float(chi2.ppf(p, dof))
-    assert chi2_bound.cache_info().hits >= 1
+    for p, dof in ((0.95, 3), (0.99, 6), (0.95, 3), (0.9999, 2), (0.95, 1)):
+        assert chi2_bound(p, dof) == pytest.approx(float(chi2.ppf(p, dof)), rel=1e-12)
+    assert chi2_quantile.cache_info().hits >= 1
