@@ -308,6 +308,19 @@ def test_never_nan_on_garbage() -> None:
     assert ekf.imu_missing > 0
 
 
+def test_samples_beyond_the_dbc_ranges_are_not_readings() -> None:
+    """An accelerometer or gyro value the IMU frames cannot carry is skipped, not used."""
+    ekf = EkfEstimator()
+    still = SensorSample(t=0.0, omega=(0.0,) * 4, imu_accel=(0.0, 0.0, 9.81),
+                         imu_gyro=(0.0, 0.0, 0.0))
+    ekf.update(still)
+    gyro_updates = ekf.gyro_updates
+    ekf.update(replace(still, t=TS, imu_accel=(20.0, 0.0, 9.81), imu_gyro=(0.0, 0.0, 7.0)))
+    assert ekf.imu_missing == 1 and ekf.gyro_updates == gyro_updates
+    ekf.update(replace(still, t=2 * TS, imu_accel=(16.0, 0.0, 9.81), imu_gyro=(0.0, 0.0, 6.5)))
+    assert ekf.imu_missing == 1 and ekf.gyro_updates == gyro_updates + 1
+
+
 def test_reset_restores_the_initial_state() -> None:
     run = synthetic(T=1.0, seed=9)
     ekf = run.ekf

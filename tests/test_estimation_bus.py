@@ -66,3 +66,10 @@ def test_estimator_choice(tmp_path) -> None:
     ideal = json.loads((tmp_path / "i" / "metrics.json").read_text())["estimator"]
     assert ekf["kind"] == "EkfEstimator" and ideal["kind"] == "IdealEstimator"
     assert ekf["rmse_vx"] > 10 * ideal["rmse_vx"]  # the ideal one reads the (quantised) truth
+    # the NEES per component and of (v_x, v_y, Omega), with the shares within the bounds
+    for key in ("nees_vx", "nees_vy", "nees_Omega", "nees3_mean"):
+        assert 0.0 < ekf[key] < 20.0, (key, ekf[key])
+        assert ideal[key] is None, key  # no covariance, no NEES
+    for key in ("nees_vx_in_bounds", "nees_vy_in_bounds", "nees_Omega_in_bounds",
+                "nees3_in_bounds"):
+        assert 0.5 <= ekf[key] <= 1.0, (key, ekf[key])
