@@ -42,7 +42,9 @@ def consistency(err: np.ndarray, sd: np.ndarray, nees3: np.ndarray) -> dict[str,
     ``nees3``: (n,) NEES of the three. Per component the NEES is z^2 = e^2 / sigma^2
     (mean 1 for a consistent estimator, 95 % of cycles under chi2_1(0.95) = 3.84);
     NEES3 has mean 3 and 95 % under chi2_3(0.95) = 7.81. Cycles without a finite
-    value are left out; None where none is.
+    value are left out; None where none is. Keys: nees3_mean, nees3_in_bounds, and per
+    component k nees_k (the mean z^2) and nees_k_in_bounds (no constant bounds: an ideal
+    estimator's metrics gain no number).
     """
     err, sd = np.asarray(err, dtype=float), np.asarray(sd, dtype=float)
     nees3 = np.asarray(nees3, dtype=float)
@@ -58,12 +60,10 @@ def consistency(err: np.ndarray, sd: np.ndarray, nees3: np.ndarray) -> dict[str,
         a = a[np.isfinite(a)]
         return float(np.mean(a <= bound)) if len(a) else None
 
-    out: dict[str, Any] = {"nees3_mean": mean(nees3), "nees3_in_bounds": share(nees3, b3),
-                           "nees3_bound": b3}
+    out: dict[str, Any] = {"nees3_mean": mean(nees3), "nees3_in_bounds": share(nees3, b3)}
     for i, k in enumerate(COMPONENTS):
         out[f"nees_{k}"] = mean(z2[:, i])
         out[f"nees_{k}_in_bounds"] = share(z2[:, i], b1)
-    out["nees1_bound"] = b1
     return out
 
 

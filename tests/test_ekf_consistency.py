@@ -84,7 +84,7 @@ def test_consistency_figures_of_a_run() -> None:
     assert c["nees_vy_in_bounds"] == pytest.approx(2 / 3)  # 9 > 3.84
     assert c["nees3_mean"] == pytest.approx(5.0)
     assert c["nees3_in_bounds"] == pytest.approx(2 / 3)  # 9 > 7.81
-    assert c["nees3_bound"] == pytest.approx(7.8147, abs=1e-4)
-    assert c["nees1_bound"] == pytest.approx(3.8415, abs=1e-4)
+    assert chi2_bound(0.95, 3) == pytest.approx(7.8147, abs=1e-4)
+    assert chi2_bound(0.95, 1) == pytest.approx(3.8415, abs=1e-4)
     none = consistency(np.full((2, 3), np.nan), np.full((2, 3), np.nan), np.full(2, np.nan))
     assert none["nees_vx"] is None and none["nees3_mean"] is None
