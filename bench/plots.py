@@ -341,8 +341,8 @@ def _consistency_panels(ax_z: Axes, ax_n: Axes, cols: Columns, t: np.ndarray, xl
     b1, b3 = math.sqrt(chi2_bound(NEES_PROBABILITY, 1)), chi2_bound(NEES_PROBABILITY, 3)
     ax_z.set_title("(g) normalised errors z = (estimate − truth) / σ", fontsize=10.5)
     notes = []
-    for k, label, color in (("vx", "v_x", "#1f77b4"), ("vy", "v_y", "#2ca02c"),
-                            ("Omega", "Ω", "#ff7f0e")):
+    for k, label, color in (("Omega", "Ω", "#ff7f0e"), ("vx", "v_x", "#1f77b4"),
+                            ("vy", "v_y", "#2ca02c")):  # Ω's white error first, underneath
         e, y, s = (_col(cols, c, t.size) for c in (f"{k}_hat", k, f"{k}_hat_sd"))
         if e is None or y is None or s is None or not np.any(np.isfinite(s)):
             continue

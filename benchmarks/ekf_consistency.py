@@ -1,6 +1,7 @@
 """EKF consistency over a set of runs, with and without GNSS, against the targets.
 
     python benchmarks/ekf_consistency.py [--controller B] [--seed N] [--only paper]
+    python benchmarks/ekf_consistency.py --seeds 8     # the Monte-Carlo figures per run
 
 Each run is the direct loop (plant -> simulated sensors -> EKF -> controller; the
 EKF never sees the truth, bench.estimator_scoring.EstimatorProbe scores it). The
@@ -73,6 +74,31 @@ def check(s: dict, with_gnss: bool) -> list[str]:
     return miss
 
 
+def monte_carlo(names: list[str], controller: str, seeds: int,
+                ekf_changes: dict[str, float]) -> int:
+    """Per run and GNSS condition over seeds 1..N: the NEES means over all seeds and cycles
+    (the ensemble: 3 and 1 expected) and the range of the per-seed means."""
+    print(f"controller {controller}, seeds 1..{seeds}: ensemble mean (per-seed min..max)")
+    print(f"{'run':14} {'GNSS':6} {'NEES3':>17} " + " ".join(f"{'z2 ' + k:>17}"
+                                                            for k in COMPONENTS)
+          + f" {'rmse vx max':>11}")
+    for name in names:
+        sc = scenario_of(name)
+        for with_gnss in (True, False):
+            runs = [probed_run(sc, controller, seed=seed,
+                               gnss=None if with_gnss else denied(sc),
+                               ekf_changes=ekf_changes)[1].summary()
+                    for seed in range(1, seeds + 1)]
+            cells = []
+            for key in ("nees3_mean", *(f"nees_{k}" for k in COMPONENTS)):
+                v = np.array([r[key] for r in runs])
+                cells.append(f"{v.mean():5.2f} ({v.min():4.2f}..{v.max():4.2f})")
+            rmse = max(r["rmse_vx"] for r in runs)
+            print(f"{name:14} {'yes' if with_gnss else 'denied':6} " + " ".join(
+                f"{c:>17}" for c in cells) + f" {rmse:11.5f}")
+    return 0
+
+
 def _ekf_change(text: str) -> tuple[str, float]:
     key, _, value = text.partition("=")
     return key.strip(), float(value)
@@ -90,7 +116,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ekf", action="append", type=_ekf_change, metavar="KEY=VALUE",
                     help="an EkfConfig field for every run (experiments), e.g. "
                     "angular_jerk_psd=1")
+    ap.add_argument("--seeds", type=int, default=0, metavar="N",
+                    help="also the Monte-Carlo figures over noise seeds 1..N per run: the "
+                    "mean over seeds and cycles and the range of the per-run means")
     args = ap.parse_args(argv)
+    if args.seeds:
+        return monte_carlo(args.only or list(RUNS), args.controller, args.seeds,
+                           dict(args.ekf or []))
     print(f"controller {args.controller}; targets: with GNSS NEES3 mean in {NEES3_BAND}, "
           f"z2 means in {Z2_BAND}, rmse_vx <= {RMSE_VX_MAX}; denied: NEES3 in bounds >= "
           f"{DENIED_IN_BOUNDS_MIN}")
