@@ -46,10 +46,10 @@ RMSE_VX_MAX = 0.003
 DENIED_IN_BOUNDS_MIN = 0.90
 
 
-def scenario_of(name: str) -> Scenario:
-    """The scenario of one run of the set."""
+def scenario_of(name: str, extra: list[str] | None = None) -> Scenario:
+    """The scenario of one run of the set, with ``extra`` overrides after its own."""
     path, overrides = RUNS[name]
-    return load_scenario(resolve_scenario(path) if path else None, overrides)
+    return load_scenario(resolve_scenario(path) if path else None, overrides + (extra or []))
 
 
 def denied(sc: Scenario) -> GnssConfig:
@@ -75,7 +75,7 @@ def check(s: dict, with_gnss: bool) -> list[str]:
 
 
 def monte_carlo(names: list[str], controller: str, seeds: int,
-                ekf_changes: dict[str, float]) -> int:
+                ekf_changes: dict[str, float], extra: list[str]) -> int:
     """Per run and GNSS condition over seeds 1..N: the NEES means over all seeds and cycles
     (the ensemble: 3 and 1 expected) and the range of the per-seed means."""
     print(f"controller {controller}, seeds 1..{seeds}: ensemble mean (per-seed min..max)")
@@ -83,7 +83,7 @@ def monte_carlo(names: list[str], controller: str, seeds: int,
                                                             for k in COMPONENTS)
           + f" {'rmse vx max':>11}")
     for name in names:
-        sc = scenario_of(name)
+        sc = scenario_of(name, extra)
         for with_gnss in (True, False):
             runs = [probed_run(sc, controller, seed=seed,
                                gnss=None if with_gnss else denied(sc),
@@ -116,13 +116,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ekf", action="append", type=_ekf_change, metavar="KEY=VALUE",
                     help="an EkfConfig field for every run (experiments), e.g. "
                     "angular_jerk_psd=1")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scenario override for every run, after the run's own")
     ap.add_argument("--seeds", type=int, default=0, metavar="N",
                     help="also the Monte-Carlo figures over noise seeds 1..N per run: the "
                     "mean over seeds and cycles and the range of the per-run means")
     args = ap.parse_args(argv)
     if args.seeds:
         return monte_carlo(args.only or list(RUNS), args.controller, args.seeds,
-                           dict(args.ekf or []))
+                           dict(args.ekf or []), args.set)
     print(f"controller {args.controller}; targets: with GNSS NEES3 mean in {NEES3_BAND}, "
           f"z2 means in {Z2_BAND}, rmse_vx <= {RMSE_VX_MAX}; denied: NEES3 in bounds >= "
           f"{DENIED_IN_BOUNDS_MIN}")
@@ -131,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{'rmse Om':>8}  {'wall':>5}  missed")
     failed = 0
     for name in args.only or RUNS:
-        sc = scenario_of(name)
+        sc = scenario_of(name, args.set)
         for with_gnss in (True, False):
             t0 = time.perf_counter()
             _, probe = probed_run(sc, args.controller, seed=args.seed,

@@ -12,6 +12,8 @@ is (overconfident) fails: the check can fail.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,7 @@ from bench.ekf_accuracy import probed_run
 from bench.estimator_scoring import COMPONENTS, chi2_bound, consistency
 from bench.scenario import load_scenario
 
+ROOT = Path(__file__).resolve().parents[1]
 SHORT = ["motion.L1=0.5", "motion.L2=0.3", "motion.phi=0.4", "motion.settle_time=0.2"]
 SEEDS = range(1, 7)
 MIN_SHARE = 0.85
@@ -88,3 +91,18 @@ def test_consistency_figures_of_a_run() -> None:
     assert chi2_bound(0.95, 1) == pytest.approx(3.8415, abs=1e-4)
     none = consistency(np.full((2, 3), np.nan), np.full((2, 3), np.nan), np.full(2, np.nan))
     assert none["nees_vx"] is None and none["nees3_mean"] is None
+
+
+def test_the_benchmark_prints_its_figures_against_the_targets(load_script, capsys) -> None:
+    """benchmarks/ekf_consistency.py on one short run, with and without GNSS, and --seeds."""
+    bench = load_script(ROOT / "benchmarks" / "ekf_consistency.py")
+    short = [a for kv in SHORT for a in ("--set", kv)]
+    code = bench.main(["--only", "paper", *short])
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line.startswith("paper")]
+    assert [r[1] for r in rows] == ["yes", "denied"]
+    assert all(0.0 < float(r[2]) < 20.0 for r in rows)  # NEES3 mean
+    assert (code == 0) == out.rstrip().endswith("\n0 run(s) missed a target")
+    assert bench.main(["--only", "paper", "--seeds", "2", *short]) == 0
+    out = capsys.readouterr().out
+    assert "seeds 1..2" in out and out.count("paper") == 2
