@@ -616,7 +616,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
         a = log.arrays()
         metrics["estimator"] = estimator_metrics(
             {"vx_hat": a["vx_hat"], "Omega_hat": a["Omega_hat"], "vx": a["vx_ref"],
-             "Omega": a["Omega_ref"], "nees3": a["nees3"]}, sc.robot.geometry.wheel_y)
+             "Omega": a["Omega_ref"], "nees3": a["nees3"], "vy_hat": a["vy_hat"],
+             "vy": a["vy_ref"], "vx_hat_sd": a["vx_hat_sd"], "vy_hat_sd": a["vy_hat_sd"],
+             "Omega_hat_sd": a["Omega_hat_sd"]}, sc.robot.geometry.wheel_y)
     metrics["timing"] = timing
     metrics.update(_status(outcome, timing))
     metrics.update({"controller": letter, "started": started, "mode": args.mode,

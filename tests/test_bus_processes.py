@@ -89,6 +89,8 @@ def test_plant_and_controller_in_two_processes(mode, tmp_path) -> None:
     assert m["outcome"]["exit_code"] == 0 and m["complete"] is True
     # slip compensation still holds the path when the plant is another process
     assert m["e_p_max"] < 0.15
+    # the estimator's NEES per component, from the control log
+    assert all(0.0 < m["estimator"][f"nees_{k}"] < 20.0 for k in ("vx", "vy", "Omega"))
     # the same timing and bus statistics as skidbench run
     assert m["timing"]["drive_pdos_due"] == 8 * m["outcome"]["cycles"]
     assert m["bus_stats"]["frames_received"] > 10_000 and m["bus_stats"]["foreign_frames"] == {}
