@@ -619,12 +619,19 @@ class EkfEstimator:
 
     # ------------------------------------------------------------------ numerics
     def _condition(self) -> None:
-        """Symmetrise P, keep it positive definite; roll back a non-finite state."""
+        """Symmetrise P, keep it positive definite; roll back a non-finite state.
+
+        A rollback returns to the last good state with its P inflated, and that good
+        state stays the one to return to: rollbacks in a row do not compound the
+        inflation (which would overflow P).
+        """
         kf = self.kf
         if not (np.isfinite(kf.x).all() and np.isfinite(kf.P).all()):
             x, P = self._good
             kf.x, kf.P = x.copy(), P * 4.0 + np.eye(N_STATE) * 1e-6
             self.resets += 1
+            self.kf.P = 0.5 * (kf.P + kf.P.T)
+            return
         P = 0.5 * (kf.P + kf.P.T)
         if dpotrf(P, lower=1, clean=0)[1] != 0:  # not positive definite (Cholesky fails)
             w, V = np.linalg.eigh(P)

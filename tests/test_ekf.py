@@ -308,6 +308,21 @@ def test_never_nan_on_garbage() -> None:
     assert ekf.imu_missing > 0
 
 
+def test_rollbacks_in_a_row_do_not_compound() -> None:
+    """A non-finite step rolls back to the last good state; many in a row stay bounded."""
+    ekf = EkfEstimator()
+    ekf.update(SensorSample(t=0.0, omega=(0.0,) * 4, imu_accel=(0.0, 0.0, 9.81),
+                            imu_gyro=(0.0, 0.0, 0.0)))
+    good_x, good_P = ekf.x, ekf.P
+    for _ in range(1000):
+        ekf.kf.P = ekf.kf.P * np.nan
+        ekf._condition()
+    assert ekf.resets == 1000
+    assert np.array_equal(ekf.x, good_x)
+    assert np.allclose(ekf.P, good_P * 4.0 + np.eye(N_STATE) * 1e-6)
+    np.linalg.cholesky(ekf.P)
+
+
 def test_samples_beyond_the_dbc_ranges_are_not_readings() -> None:
     """An accelerometer or gyro value the IMU frames cannot carry is skipped, not used."""
     ekf = EkfEstimator()
