@@ -308,6 +308,34 @@ def test_never_nan_on_garbage() -> None:
     assert ekf.imu_missing > 0
 
 
+def test_rollbacks_in_a_row_do_not_compound() -> None:
+    """A non-finite step rolls back to the last good state; many in a row stay bounded."""
+    ekf = EkfEstimator()
+    ekf.update(SensorSample(t=0.0, omega=(0.0,) * 4, imu_accel=(0.0, 0.0, 9.81),
+                            imu_gyro=(0.0, 0.0, 0.0)))
+    good_x, good_P = ekf.x, ekf.P
+    for _ in range(1000):
+        ekf.kf.P = ekf.kf.P * np.nan
+        ekf._condition()
+    assert ekf.resets == 1000
+    assert np.array_equal(ekf.x, good_x)
+    assert np.allclose(ekf.P, good_P * 4.0 + np.eye(N_STATE) * 1e-6)
+    np.linalg.cholesky(ekf.P)
+
+
+def test_samples_beyond_the_dbc_ranges_are_not_readings() -> None:
+    """An accelerometer or gyro value the IMU frames cannot carry is skipped, not used."""
+    ekf = EkfEstimator()
+    still = SensorSample(t=0.0, omega=(0.0,) * 4, imu_accel=(0.0, 0.0, 9.81),
+                         imu_gyro=(0.0, 0.0, 0.0))
+    ekf.update(still)
+    gyro_updates = ekf.gyro_updates
+    ekf.update(replace(still, t=TS, imu_accel=(20.0, 0.0, 9.81), imu_gyro=(0.0, 0.0, 7.0)))
+    assert ekf.imu_missing == 1 and ekf.gyro_updates == gyro_updates
+    ekf.update(replace(still, t=2 * TS, imu_accel=(16.0, 0.0, 9.81), imu_gyro=(0.0, 0.0, 6.5)))
+    assert ekf.imu_missing == 1 and ekf.gyro_updates == gyro_updates + 1
+
+
 def test_reset_restores_the_initial_state() -> None:
     run = synthetic(T=1.0, seed=9)
     ekf = run.ekf
@@ -376,11 +404,11 @@ def test_closed_loop_with_latency_dropout_and_outlier(scenario, closed_loop) -> 
 
 
 def test_the_cached_chi2_bound_is_scipys_quantile() -> None:
-    """estimator_metrics' NEES bound: scipy's chi-square quantile, computed once per argument."""
-    from scipy.stats import chi2
-
+    """The NEES bounds and gates (scipy.special's formula): scipy.stats' chi-square quantile,
+    computed once per argument."""
     from bench.estimator_scoring import chi2_bound
+    from controllers.uncertainty import chi2_quantile
 
-    for p, dof in ((0.95, 3), (0.99, 6), (0.95, 3)):
-        assert chi2_bound(p, dof) == float(chi2.ppf(p, dof))
-    assert chi2_bound.cache_info().hits >= 1
+    for p, dof in ((0.95, 3), (0.99, 6), (0.95, 3), (0.9999, 2), (0.95, 1)):
+        assert chi2_bound(p, dof) == pytest.approx(float(chi2.ppf(p, dof)), rel=1e-12)
+    assert chi2_quantile.cache_info().hits >= 1
