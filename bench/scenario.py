@@ -9,7 +9,9 @@ key (``robot.mass must be > 0, got -1``).
 from __future__ import annotations
 
 import math
+import os
 import re
+import stat
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
@@ -487,6 +489,9 @@ def parse_override(item: str) -> tuple[list[str], Any]:
         value = tomllib.loads(f"v = {text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = text.strip()
+    except RecursionError:
+        raise ScenarioError(f"--set {key.strip()}=...: the value is nested deeper than "
+                            "TOML can be read") from None
     return path, value
 
 
@@ -577,6 +582,76 @@ def resolve_scenario(path: str | Path) -> Path:
     return p
 
 
+MAX_SCENARIO_BYTES = 1 << 20
+"""Largest scenario file read (1 MiB; the shipped ones are a few kB)."""
+_MAX_NESTING = 100  # where the position of a too-deep nesting is reported
+
+
+def read_user_text(p: Path, what: str, max_bytes: int = MAX_SCENARIO_BYTES) -> str:
+    """A user's text file, refused before reading if it is no regular file or too large.
+
+    A device (/dev/zero), a FIFO or a directory would be read until memory runs
+    out (or forever); a file that is not UTF-8 is named with the byte offset.
+    """
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        raise ScenarioError(f"{what} {p} does not exist (shipped: "
+                            f"{', '.join(shipped_scenarios())})") from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot read {what} {p}: {exc.strerror or exc}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+            raise ScenarioError(f"{what} {p} is {kind}")
+        if info.st_size > max_bytes:
+            raise ScenarioError(f"{what} {p} is {info.st_size} bytes, more than the "
+                                f"{max_bytes} a {what} may have")
+        with os.fdopen(fd, "rb") as fh:
+            fd = -1
+            data = fh.read(max_bytes + 1)
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    if len(data) > max_bytes:  # it grew while we looked
+        raise ScenarioError(f"{what} {p} is more than the {max_bytes} bytes a {what} may have")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise ScenarioError(f"{what} {p} is not UTF-8 text: byte 0x{data[exc.start]:02X} at "
+                            f"offset {exc.start} (line {line})") from None
+
+
+def _deep_position(text: str) -> str:
+    """'line L, column C' where brackets first nest deeper than _MAX_NESTING (or '')."""
+    depth = 0
+    line, col = 1, 0
+    for ch in text:
+        col += 1
+        if ch == "\n":
+            line, col = line + 1, 0
+        elif ch in "[{":
+            depth += 1
+            if depth > _MAX_NESTING:
+                return f" (at line {line}, column {col})"
+        elif ch in "]}":
+            depth -= 1
+    return ""
+
+
+def parse_toml_text(text: str, what: str) -> dict[str, Any]:
+    """``tomllib.loads`` with its errors as one ScenarioError line naming ``what``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{what} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{what}: arrays or tables nested too deep to read"
+                            f"{_deep_position(text)}") from None
+
+
 def load_raw(path: str | Path | None = None) -> dict[str, Any]:
     """The shipped defaults with a scenario file's keys merged over them (not validated).
 
@@ -585,13 +660,7 @@ def load_raw(path: str | Path | None = None) -> dict[str, Any]:
     raw = default_raw()
     if path is not None:
         p = resolve_scenario(path)
-        try:
-            user = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise ScenarioError(f"scenario file {p} does not exist (shipped: "
-                                f"{', '.join(shipped_scenarios())})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"scenario file {p} is not valid TOML: {exc}") from None
+        user = parse_toml_text(read_user_text(p, "scenario file"), f"scenario file {p}")
         for key, value in user.items():
             if isinstance(value, dict) and isinstance(raw.get(key), dict):
                 raw[key] = {**raw[key], **value}

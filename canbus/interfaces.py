@@ -105,6 +105,10 @@ def _configured_interface(config_file: str | Path | None) -> tuple[str | None, s
     return None, ""
 
 
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest python-can config file read (1 MiB; such a file holds a few lines)."""
+
+
 def resolve(interface: str | None = None, channel: Any = None, bitrate: int | None = None,
             config_file: str | Path | None = None, default: str = DEFAULT_INTERFACE
             ) -> BusSettings:
@@ -117,7 +121,11 @@ def resolve(interface: str | None = None, channel: Any = None, bitrate: int | No
     bit rate that is not a positive integer, or a config file that is missing.
     """
     if config_file is not None and not Path(config_file).is_file():
-        raise BusError(f"CAN config file not found: {config_file}")
+        raise BusError(f"CAN config file not found: {config_file}"
+                       if not Path(config_file).exists()
+                       else f"CAN config file {config_file} is not a regular file")
+    if config_file is not None and Path(config_file).stat().st_size > MAX_CONFIG_BYTES:
+        raise BusError(f"CAN config file {config_file} is more than {MAX_CONFIG_BYTES} bytes")
     if interface is not None:
         check_interface(interface)
     else:

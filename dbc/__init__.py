@@ -114,11 +114,19 @@ class DbcError(Exception):
     """The DBC file is missing or cannot be parsed."""
 
 
+MAX_DBC_BYTES = 16 << 20
+"""Largest DBC file read (16 MiB; granite.dbc is a few kB, large vehicle DBCs ~1 MB)."""
+
+
 def load_database(path: str | Path | None = None, strict: bool = True) -> Database:
     """Load a DBC file (default: the packaged ``granite.dbc``); raise DbcError on failure."""
     p = Path(path) if path is not None else DBC_PATH
-    if not p.is_file():
-        raise DbcError(f"DBC file not found: {p}")
+    if not p.is_file():  # a device or a FIFO would be read until memory runs out
+        raise DbcError(f"DBC file not found: {p}" if not p.exists()
+                       else f"DBC file {p} is not a regular file")
+    if p.stat().st_size > MAX_DBC_BYTES:
+        raise DbcError(f"DBC file {p} is {p.stat().st_size} bytes, more than the "
+                       f"{MAX_DBC_BYTES} a DBC file may have")
     try:
         db = cantools.database.load_file(p, database_format="dbc", strict=strict)
     except Exception as exc:  # cantools raises several unrelated types on bad input
