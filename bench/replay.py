@@ -1,12 +1,14 @@
 """Replay a trace: decode it with the DBC and recompute the quality indexes.
 
-``parse_trace`` reads any trace python-can reads, and candump's screen layout
-(:mod:`canbus.tracereader`: python-can's readers and cantools' log parser),
-without ever raising on content: every record (a line of a text trace, a
-message of the others) it cannot use is counted under a reason. ``replay``
-groups the frames into control cycles by SYNC and rebuilds two sets of
-columns on the control grid (t = k Ts, k counted from the first cycle that
-carries the controller's CTRL_DESIRED frame):
+The trace is read as a stream (:mod:`canbus.tracereader`: python-can's readers
+and cantools' log parser) and never held: each decoded frame updates the open
+control cycle, and a closed cycle keeps only the few signals the indexes need
+(a fixed row of floats), so memory grows with the run's length on the control
+grid, not with the file's size. Reading never raises on content: every record
+(a line of a text trace, a message of the others) it cannot use is counted
+under a reason. Cycles are grouped by SYNC and rebuilt as two sets of columns
+on the control grid (t = k Ts, k counted from the first cycle that carries the
+controller's CTRL_DESIRED frame):
 
 * the controller's view (what ``bench.can_run.bus_metrics`` uses): the last
   value of every robot frame received before the controller answered the
@@ -21,14 +23,20 @@ Both use the desired motion the controller put on the bus (CTRL_DESIRED,
 CTRL_ESTIMATE) and the reference frames (REF_POSE, REF_VELOCITY); the desired
 path is the integral of (DesiredVx, DesiredOmega) from the origin, the start of
 every desired trajectory of the bench.
+
+A trace that cannot give the run's indexes honestly makes the replay
+``complete: false`` with each reason (metrics ``reasons``): frames logged twice
+(same ID, data and timestamp; a SYNC counter repeated), a time gap of more than
+GAP_PERIODS control periods between SYNCs, a file damaged before its end, and a
+control phase shorter than the scenario's manoeuvre.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
+from array import array
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,8 +52,8 @@ from canbus.frame import Frame
 from canbus.tracereader import TraceReadError, frame_problem, read_trace, record_unit
 from controllers.cia402_master import drive_state
 
-__all__ = ["ParseReport", "ReplayError", "parse_trace", "replay", "replay_trace",
-           "write_replay"]
+__all__ = ["GAP_PERIODS", "ParseReport", "ReplayError", "parse_trace", "replay",
+           "replay_trace", "write_replay"]
 
 DRIVES = dbc.DRIVE_NODES
 TPDO1 = tuple(dbc.drive_frame_name("TPDO1", n) for n in DRIVES)
@@ -58,8 +66,36 @@ NEEDED_FRAMES = (dbc.SYNC, *TPDO1, *TPDO2, dbc.REF_POSE, dbc.REF_VELOCITY, *CTRL
 
 _SPLIT_ON_REPEAT = frozenset((*ROBOT_FRAMES, *CTRL_FRAMES, dbc.IMU_ACCEL, dbc.IMU_GYRO))
 _OUTPUTS = frozenset((*CTRL_FRAMES, *RPDO1))
+_ROBOT = frozenset(ROBOT_FRAMES)
 _SYNC_COUNTER_MAX = 240
 _MAX_LOST_SYNCS = 20  # a larger SYNC counter jump is taken as a counter reset, not a loss
+GAP_PERIODS = 5
+"""More than this many control periods between two SYNCs (by their timestamps, or
+GAP_PERIODS - 1 SYNCs missing by the counter) is a gap: the replay is incomplete."""
+MAX_RESTORED_GAP = 12_000
+"""Longest gap (periods) rebuilt as empty cycles on the grid (60 s at 200 Hz); a longer
+one, or a timestamp jump, keeps the grid contiguous and is only reported."""
+MAX_CHANNELS = 8
+"""Channels followed at once (the one with most SYNCs is replayed); frames of further
+channels are skipped as 'other channel'."""
+_MAX_EMCY_NOTES = 10
+_END_TOLERANCE = 2  # control cycles a complete trace may lack against the planned count
+
+_SLOTS: tuple[tuple[str, str], ...] = (
+    *((dbc.CTRL_DESIRED, f"OmegaDesired{j}") for j in range(1, 5)),
+    *((dbc.CTRL_ESTIMATE, s) for s in ("DesiredVx", "DesiredOmega", "EstVx", "EstOmega")),
+    *((dbc.REF_VELOCITY, s) for s in ("RefVx", "RefVy", "RefOmega")),
+    *((dbc.REF_POSE, s) for s in ("RefX", "RefY", "RefPsi")),
+    *((t1, s) for t1 in TPDO1 for s in ("VelocityActual", "CurrentActual", "Statusword")),
+    *((t2, "VoltageApplied") for t2 in TPDO2),
+)
+"""The (frame, signal) pairs a closed cycle keeps: every value the columns read."""
+_NSLOT = len(_SLOTS)
+_SLOT = {pair: i for i, pair in enumerate(_SLOTS)}
+_SLOTS_OF: dict[str, tuple[tuple[int, str], ...]] = {
+    name: tuple((i, sig) for i, (n, sig) in enumerate(_SLOTS) if n == name)
+    for name in dict.fromkeys(n for n, _ in _SLOTS)}
+_NAN_ROW = [math.nan] * _NSLOT
 
 
 class ReplayError(ValueError):
@@ -68,7 +104,7 @@ class ReplayError(ValueError):
 
 @dataclass
 class ParseReport:
-    """What ``parse_trace`` read and what it left out (and why)."""
+    """What the trace reader read and what it left out (and why)."""
 
     lines: int = 0  # records: lines of a text trace, messages of the others
     frames: int = 0
@@ -76,7 +112,7 @@ class ParseReport:
     skipped: Counter[str] = field(default_factory=Counter)
     unknown_ids: Counter[str] = field(default_factory=Counter)
     channels: Counter[str] = field(default_factory=Counter)
-    positions: list[int] = field(default_factory=list)  # record number of each frame
+    damaged_at: int | None = None  # record where the file became unreadable
 
     @property
     def skipped_lines(self) -> int:
@@ -92,27 +128,26 @@ class ParseReport:
                 "channels": dict(self.channels)}
 
 
-def parse_trace(path: str | Path, codec: dbc.Codec | None = None
-                ) -> tuple[list[Frame], ParseReport]:
-    """Decode every usable record of a trace; never raises on the file's content.
+def decoded_frames(path: str | Path, report: ParseReport, codec: dbc.Codec | None = None
+                   ) -> Iterator[tuple[Frame, int]]:
+    """(frame, record number) of every usable record of a trace, as it is read.
 
-    Returns the decoded frames (DBC names, physical values, timestamps, channels)
-    in file order and a report of what was skipped. Raises ReplayError only if
-    the file cannot be opened. A SYNC without data (a plain CANopen SYNC) is kept,
-    without counter. Frames of channels other than the one carrying the most
-    SYNCs are skipped.
+    Counts what is skipped in ``report``; never raises on the file's content,
+    raises ReplayError only if the file cannot be opened. A SYNC without data
+    (a plain CANopen SYNC) is kept, without counter.
     """
     codec = codec or dbc.default_codec()
     p = Path(path)
-    report = ParseReport(unit=record_unit(p))
-    frames: list[Frame] = []
-    positions: list[int] = []
+    report.unit = record_unit(p)
     try:
         for rec in read_trace(p):
             report.lines = rec.position
             msg = rec.message
             if msg is None:
-                report.skipped[rec.reason or "unreadable"] += 1
+                reason = rec.reason or "unreadable"
+                report.skipped[reason] += 1
+                if reason.startswith("unreadable data"):
+                    report.damaged_at = rec.position
                 continue
             problem = frame_problem(msg)
             if problem is not None:
@@ -134,137 +169,331 @@ def parse_trace(path: str | Path, codec: dbc.Codec | None = None
                 report.skipped["short data" if short else "undecodable data"] += 1
                 continue
             channel = None if msg.channel is None else str(msg.channel)
-            frames.append(Frame(name, signals, msg.timestamp if rec.timed else None, channel))
-            positions.append(rec.position)
+            yield Frame(name, signals, msg.timestamp if rec.timed else None, channel), \
+                rec.position
     except TraceReadError as exc:
         raise ReplayError(str(exc)) from None
     except OSError as exc:
         raise ReplayError(f"cannot read trace {p}: {exc.strerror or exc}") from None
+
+
+def parse_trace(path: str | Path, codec: dbc.Codec | None = None
+                ) -> tuple[list[Frame], ParseReport]:
+    """Every usable frame of a trace in a list, and the report (for tools and tests).
+
+    The replay itself streams (:func:`decoded_frames`); this holds the whole file.
+    Frames of channels other than the one carrying the most SYNCs are skipped.
+    """
+    report = ParseReport()
+    frames = [f for f, _ in decoded_frames(path, report, codec)]
     channels = Counter(f.channel for f in frames)
     if len(channels) > 1:
         syncs = Counter(f.channel for f in frames if f.name == dbc.SYNC)
         main = max(channels, key=lambda c: (syncs[c], channels[c]))
-        other = len(frames) - channels[main]
-        kept = [i for i, f in enumerate(frames) if f.channel == main]
-        frames = [frames[i] for i in kept]
-        positions = [positions[i] for i in kept]
-        report.skipped["other channel"] += other
+        report.skipped["other channel"] += len(frames) - channels[main]
+        frames = [f for f in frames if f.channel == main]
     report.channels = Counter(str(f.channel) for f in frames)
     report.frames = len(frames)
-    report.positions = positions
     return frames, report
 
 
 # ----------------------------------------------------------------------- cycles
 @dataclass
-class _Cycle:
-    """The frames that followed one SYNC (``sync`` False: a SYNC lost in the trace)."""
+class _Open:
+    """The cycle being read: the frames that followed one SYNC (``sync`` False: restored)."""
 
     t: float | None = None
     counter: int | None = None
     sync: bool = True
-    frames: dict[str, Mapping[str, float]] = field(default_factory=dict)
-    view: dict[str, Mapping[str, float]] | None = None  # controller's view at its answer
-    end: dict[str, Mapping[str, float]] = field(default_factory=dict)  # latest at cycle end
-    answered: bool = False
     restored: bool = False  # opened by a frame repeated after the controller's answer
+    own: list[float] = field(default_factory=lambda: list(_NAN_ROW))
+    present: int = 0  # bit mask of the frame names received in this cycle
+    view: list[float] | None = None  # robot frames as the controller saw them at its answer
+    answered: bool = False
+    last: dict[str, tuple[float | None, Mapping[str, float]]] = field(default_factory=dict)
 
 
-def _cycles(frames: Sequence[Frame], positions: Sequence[int], unit: str,
-            notes: list[str]) -> list[_Cycle]:
-    """Group frames by SYNC; rebuild SYNCs lost from the trace (counter gaps, repeats).
+class _Cycles:
+    """The closed cycles of one channel, each a fixed row of floats (no frame is kept).
 
-    ``positions``: each frame's line or message number (``unit``), for the notes.
+    Per cycle: its own frames' values (``own``), the controller's view at its
+    answer (``view``), the latest robot values at its end (``end``), the SYNC
+    time, counter and flags, and which frame names it received (a bit mask).
     """
-    cycles: list[_Cycle] = []
-    state: dict[str, Mapping[str, float]] = {}
-    cur: _Cycle | None = None
-    lost = repeats = dup = 0
-    jumps: list[str] = []
 
-    def close(c: _Cycle | None) -> None:
+    def __init__(self, unit: str, Ts: float) -> None:
+        self.unit, self.Ts = unit, Ts
+        self.own, self.view, self.end, self.t = array("d"), array("d"), array("d"), array("d")
+        self.counter: list[int | None] = []
+        self.sync = bytearray()
+        self.restored = bytearray()
+        self.present: list[int] = []
+        self.bits: dict[str, int] = {}
+        self.state = list(_NAN_ROW)  # latest robot values (ROBOT_FRAMES only)
+        self.cur: _Open | None = None
+        self.frames = 0
+        self.syncs = 0
+        self.seen: set[str] = set()
+        self.lost = self.repeats = self.dup = 0
+        self.duplicates = 0  # frames logged twice: same ID, data and timestamp
+        self.repeated_counters: list[str] = []
+        self.jumps: list[str] = []
+        self.gaps: list[str] = []
+        self.gap_periods = 0
+        self.emcy: list[str] = []
+        self.emcy_count = 0
+        self.back = 0
+        self.last_stamp: float | None = None
+        self.last_sync_t: float | None = None
+        self.previous: tuple[str, Mapping[str, float]] | None = None
+
+    def __len__(self) -> int:
+        return len(self.sync)
+
+    # -------------------------------------------------------------- building
+    def _bit(self, name: str) -> int:
+        bit = self.bits.get(name)
+        if bit is None:
+            bit = self.bits[name] = 1 << len(self.bits)
+        return bit
+
+    def _append(self, own: Sequence[float], view: Sequence[float], t: float | None,
+                counter: int | None, sync: bool, restored: bool, present: int) -> None:
+        self.own.extend(own)
+        self.view.extend(view)
+        self.end.extend(self.state)
+        self.t.append(math.nan if t is None else t)
+        self.counter.append(counter)
+        self.sync.append(sync)
+        self.restored.append(restored)
+        self.present.append(present)
+
+    def _close(self) -> None:
+        c = self.cur
         if c is None:
             return
-        if c.view is None:
-            c.view = dict(state)
-        c.end = dict(state)
-        cycles.append(c)
+        self._append(c.own, c.view if c.view is not None else self.state, c.t, c.counter,
+                     c.sync, c.restored, c.present)
+        self.cur = None
 
-    for f, position in zip(frames, positions, strict=True):
+    def _pop(self) -> tuple[array, int, array]:
+        """Remove the last closed cycle: (its own row, its frame mask, its end row)."""
+        n = _NSLOT
+        own, end = self.own[-n:], self.end[-n:]
+        for buf in (self.own, self.view, self.end):
+            del buf[-n:]
+        for buf in (self.t, self.counter, self.sync, self.restored):
+            del buf[-1]
+        return own, self.present.pop(), end
+
+    def _merge_into_last(self, own: array, present: int, end: array) -> None:
+        """The last cycle takes the frames of a removed one (theirs replace its own)."""
+        base = (len(self) - 1) * _NSLOT
+        for name, bit in self.bits.items():
+            if present & bit:
+                for slot, _ in _SLOTS_OF.get(name, ()):
+                    self.own[base + slot] = own[slot]
+        self.present[-1] |= present
+        self.end[base:base + _NSLOT] = end
+
+    def _lost_syncs(self, counter: int | None, t: float | None, position: int) -> int:
+        """SYNCs missing before this one: from the counter, checked against the time."""
+        prev = self.counter[-1] if len(self) else None
+        dt = (t - self.last_sync_t if t is not None and self.last_sync_t is not None
+              else None)
+        if counter is None or prev is None:
+            return 0
+        gap = (counter - prev) % _SYNC_COUNTER_MAX
+        if dt is not None and dt > 0:
+            by_time = round(dt / self.Ts)
+            if 1 <= by_time <= MAX_RESTORED_GAP and by_time % _SYNC_COUNTER_MAX == gap:
+                return by_time - 1  # the counter wrapped: the time says how often
+        if gap - 1 > _MAX_LOST_SYNCS:
+            self.jumps.append(f"{self.unit} {position}: {prev} -> {counter}")
+            return 0
+        if dt is None and gap - 1 >= GAP_PERIODS - 1:
+            self.gaps.append(f"{gap - 1} SYNC(s) missing by the counter before {self.unit} "
+                             f"{position}")
+            self.gap_periods += gap - 1
+        return max(gap - 1, 0)
+
+    def feed(self, f: Frame, position: int) -> None:
+        """One frame, in file order."""
+        self.frames += 1
+        self.seen.add(f.name)
+        if f.timestamp is not None:
+            if self.last_stamp is not None and f.timestamp < self.last_stamp:
+                self.back += 1
+            self.last_stamp = f.timestamp
+        if f.name.startswith("EMCY_") and int(f.signals.get("ErrorCode", 0)) != 0:
+            self.emcy_count += 1
+            if len(self.emcy) < _MAX_EMCY_NOTES:
+                self.emcy.append(f"{f.name} error code 0x{int(f.signals['ErrorCode']):04X} "
+                                 f"at {self.unit} {position}")
+        previous, self.previous = self.previous, (f.name, f.signals)
         if f.name == dbc.SYNC:
-            counter = f.signals.get("SYNC_Counter")
-            counter = int(counter) if counter is not None else None
-            if (cur is not None and not cur.frames and counter is not None
-                    and counter == cur.counter):
-                dup += 1  # the same SYNC line twice
-                continue
-            close(cur)
-            cur = None
-            prev = cycles[-1].counter if cycles else None
-            if counter is not None and prev is not None:
-                gap = (counter - prev) % _SYNC_COUNTER_MAX
-                if gap == 0 and cycles[-1].restored and len(cycles) > 1:
-                    # the "next cycle" was only repeated frames: merge it back
-                    extra = cycles.pop()
-                    cycles[-1].frames.update(extra.frames)
-                    cycles[-1].end = extra.end
-                    repeats -= 1
-                    dup += len(extra.frames)
-                elif gap - 1 > _MAX_LOST_SYNCS:
-                    jumps.append(f"{unit} {position}: {prev} -> {counter}")
-                else:
-                    for i in range(1, gap):
-                        lost += 1
-                        close(_Cycle(sync=False, restored=False,
-                                     counter=(prev + i - 1) % _SYNC_COUNTER_MAX + 1))
-            cur = _Cycle(t=f.timestamp, counter=counter)
-            continue
-        if cur is None:  # boot-up, NMT: before the first SYNC
-            if f.name in ROBOT_FRAMES:
-                state[f.name] = f.signals
-            continue
-        if f.name in _SPLIT_ON_REPEAT and f.name in cur.frames:
-            if cur.answered:  # the next cycle's frames: its SYNC line is lost
-                close(cur)
-                cur = _Cycle(sync=False, restored=True, counter=None if cur.counter is None
-                             else cur.counter % _SYNC_COUNTER_MAX + 1)
-                repeats += 1
+            self._sync(f, position, previous)
+        else:
+            self._frame(f, previous)
+
+    def _sync(self, f: Frame, position: int, previous: Any) -> None:
+        self.syncs += 1
+        counter = f.signals.get("SYNC_Counter")
+        counter = int(counter) if counter is not None else None
+        cur = self.cur
+        if cur is not None and not cur.present and counter == cur.counter:
+            timed = f.timestamp is not None
+            if (timed and f.timestamp == cur.t) or (not timed and counter is not None):
+                self.duplicates += 1  # the same SYNC logged twice
+                return
+            if counter is not None:
+                self.dup += 1  # the same SYNC counter twice, nothing between
+                return
+        self._close()
+        lost = self._lost_syncs(counter, f.timestamp, position)
+        prev = self.counter[-1] if len(self) else None
+        if counter is not None and prev is not None and counter == prev:
+            if self.restored[-1] and len(self) > 1:
+                # the "next cycle" was only repeated frames: merge it back
+                own, present, end = self._pop()
+                self._merge_into_last(own, present, end)
+                self.repeats -= 1
+                self.dup += present.bit_count()
             else:
-                dup += 1
-        if f.name in _OUTPUTS and cur.view is None:
-            cur.view = dict(state)
+                self.repeated_counters.append(f"{self.unit} {position}")
+        for i in range(1, lost + 1):
+            self.lost += 1
+            self._append(_NAN_ROW, self.state, None,
+                         None if prev is None else (prev + i - 1) % _SYNC_COUNTER_MAX + 1,
+                         False, False, 0)
+        if f.timestamp is not None:
+            self.last_sync_t = f.timestamp
+        self.cur = _Open(t=f.timestamp, counter=counter)
+
+    def _frame(self, f: Frame, previous: Any) -> None:
+        name = f.name
+        cur = self.cur
+        slots = _SLOTS_OF.get(name, ())
+        if cur is None:  # boot-up, NMT: before the first SYNC
+            if name in _ROBOT:
+                self._store(self.state, slots, f.signals)
+            return
+        bit = self._bit(name)
+        if cur.present & bit:
+            earlier = cur.last.get(name)
+            if earlier is not None and earlier == (f.timestamp, f.signals) and (
+                    f.timestamp is not None or previous == (name, f.signals)):
+                self.duplicates += 1  # logged twice: same ID, data and time
+                return
+            if name in _SPLIT_ON_REPEAT:
+                if cur.answered:  # the next cycle's frames: its SYNC line is lost
+                    self._close()
+                    cur = self.cur = _Open(sync=False, restored=True, counter=None
+                                           if cur.counter is None
+                                           else cur.counter % _SYNC_COUNTER_MAX + 1)
+                    self.repeats += 1
+                else:
+                    self.dup += 1
+        if name in _OUTPUTS and cur.view is None:
+            cur.view = list(self.state)
             cur.answered = True
-        cur.frames[f.name] = f.signals
-        if f.name in ROBOT_FRAMES:
-            state[f.name] = f.signals
-    close(cur)
-    if lost or repeats:
-        notes.append(f"{lost + repeats} SYNC frame(s) missing from the trace were restored "
-                     "(SYNC counter gaps, frames repeated after the controller's answer)")
-    if jumps:
-        notes.append("SYNC counter jumps taken as resets (no cycles restored): "
-                     + "; ".join(jumps[:5]) + (" ..." if len(jumps) > 5 else ""))
-    if dup:
-        notes.append(f"{dup} frame(s) arrived twice within a cycle; the later value was used")
-    return cycles
+        cur.present |= bit
+        cur.last[name] = (f.timestamp, f.signals)
+        self._store(cur.own, slots, f.signals)
+        if name in _ROBOT:
+            self._store(self.state, slots, f.signals)
+
+    @staticmethod
+    def _store(row: list[float], slots: Sequence[tuple[int, str]],
+               signals: Mapping[str, float]) -> None:
+        for slot, sig in slots:
+            value = signals.get(sig)
+            row[slot] = math.nan if value is None else float(value)
+
+    def finish(self, notes: list[str]) -> None:
+        """Close the last cycle; the notes on what was restored or merged."""
+        self._close()
+        if self.lost or self.repeats:
+            notes.append(f"{self.lost + self.repeats} SYNC frame(s) missing from the trace "
+                         "were restored (SYNC counter gaps, frames repeated after the "
+                         "controller's answer)")
+        if self.jumps:
+            notes.append("SYNC counter jumps taken as resets (no cycles restored): "
+                         + "; ".join(self.jumps[:5]) + (" ..." if len(self.jumps) > 5 else ""))
+        if self.dup:
+            notes.append(f"{self.dup} frame(s) arrived twice within a cycle; the later value "
+                         "was used")
+
+    def reasons(self) -> list[str]:
+        """Why these cycles do not give the run's indexes honestly (empty: they do)."""
+        out = []
+        if self.duplicates:
+            out.append(f"{self.duplicates} frame(s) logged twice (same ID, data and "
+                       "timestamp): dropped, but the trace is not what the bus carried")
+        if self.repeated_counters:
+            out.append(f"the SYNC counter repeats {len(self.repeated_counters)} time(s) "
+                       f"(first at {self.repeated_counters[0]}): cycles logged twice")
+        gaps, periods = list(self.gaps), self.gap_periods
+        period = self.sync_period(0, len(self) - 1) or self.Ts
+        t = np.frombuffer(self.t, dtype=float) if len(self.t) else np.zeros(0)
+        real = t[np.frombuffer(self.sync, dtype=np.uint8).astype(bool) & np.isfinite(t)]
+        dt = np.diff(real)
+        for i in np.flatnonzero(dt > GAP_PERIODS * period):
+            gaps.append(f"{dt[i]:.3f} s without SYNC after t = {real[i]:.3f} s")
+            periods += round(dt[i] / period) - 1
+        if gaps:
+            out.append(f"{len(gaps)} gap(s) of more than {GAP_PERIODS} periods in the trace, "
+                       f"{periods} control period(s) in all (first: {gaps[0]}): frames lost, "
+                       "the indexes interpolate over them")
+        return out
+
+    def sync_period(self, lo: int, hi: int) -> float | None:
+        """Median spacing of consecutive SYNC timestamps in lo..hi (None without two)."""
+        if hi < lo:
+            return None
+        t = np.frombuffer(self.t, dtype=float)[lo:hi + 1]
+        sync = np.frombuffer(self.sync, dtype=np.uint8)[lo:hi + 1].astype(bool)
+        d = np.diff(np.where(sync, t, math.nan))
+        d = d[d > 0]
+        return float(np.median(d)) if len(d) else None
+
+    # -------------------------------------------------------------- reading
+    def rows(self, which: str) -> np.ndarray:
+        """(cycles, slots) array of ``own``, ``view`` or ``end``."""
+        buf = getattr(self, which)
+        return np.frombuffer(buf, dtype=float).reshape(-1, _NSLOT) if len(buf) else \
+            np.zeros((0, _NSLOT))
+
+    def has(self, name: str) -> np.ndarray:
+        """Per cycle: did it receive frame ``name``?"""
+        bit = self.bits.get(name, 0)
+        return np.array([bool(p & bit) for p in self.present], dtype=bool)
+
+    def names(self, lo: int, hi: int) -> set[str]:
+        """Frame names received in cycles lo..hi."""
+        mask = 0
+        for p in self.present[lo:hi + 1]:
+            mask |= p
+        return {n for n, b in self.bits.items() if mask & b}
 
 
-def _control_phase(cycles: Sequence[_Cycle], notes: list[str]) -> tuple[int, int] | None:
+def _control_phase(cyc: _Cycles, notes: list[str]) -> tuple[int, int] | None:
     """Index range [first, last] of the control cycles, or None."""
-    for names, what in (((dbc.CTRL_DESIRED,), "CTRL_DESIRED"),
-                        ((dbc.CTRL_ESTIMATE,), "CTRL_ESTIMATE (no CTRL_DESIRED)")):
-        idx = [i for i, c in enumerate(cycles) if any(n in c.frames for n in names)]
-        if idx:
+    for name, what in ((dbc.CTRL_DESIRED, "CTRL_DESIRED"),
+                       (dbc.CTRL_ESTIMATE, "CTRL_ESTIMATE (no CTRL_DESIRED)")):
+        idx = np.flatnonzero(cyc.has(name))
+        if len(idx):
             if what != "CTRL_DESIRED":
                 notes.append(f"control phase taken from the cycles with {what}")
-            return idx[0], idx[-1]
+            return int(idx[0]), int(idx[-1])
     # no controller diagnostics: the cycles after every drive reported Operation enabled
+    end = cyc.rows("end")
     enabled = []
-    for c in cycles:
-        sw = [c.end.get(n, {}).get("Statusword") for n in TPDO1]
-        enabled.append(all(s is not None and drive_state(int(s)) == "Operation enabled"
+    for row in end:
+        sw = [row[_SLOT[(n, "Statusword")]] for n in TPDO1]
+        enabled.append(all(not math.isnan(s) and drive_state(int(s)) == "Operation enabled"
                            for s in sw))
-    idx = [i + 1 for i in range(len(cycles) - 1) if enabled[i]]
+    idx = [i + 1 for i in range(len(cyc) - 1) if enabled[i]]
     if not idx:
         return None
     notes.append("no controller diagnostics frames (CTRL_DESIRED, CTRL_ESTIMATE): control "
@@ -273,11 +502,9 @@ def _control_phase(cycles: Sequence[_Cycle], notes: list[str]) -> tuple[int, int
 
 
 # ---------------------------------------------------------------------- columns
-def _column(rows: Sequence[Mapping[str, Mapping[str, float]]], name: str, signal: str
-            ) -> np.ndarray | None:
+def _column(rows: np.ndarray, name: str, signal: str) -> np.ndarray | None:
     """One signal per cycle (NaN where never received yet); None if never present."""
-    col = np.array([float(r[name][signal]) if name in r and signal in r[name] else math.nan
-                    for r in rows])
+    col = rows[:, _SLOT[(name, signal)]].copy()
     return None if np.all(np.isnan(col)) else col
 
 
@@ -329,7 +556,8 @@ def desired_path(t: np.ndarray, vx: np.ndarray, omega: np.ndarray,
     return X, Y, psi
 
 
-def _columns(cycles: Sequence[_Cycle], lo: int, hi: int, Ts: float, sc: Scenario,
+
+def _columns(cyc: _Cycles, lo: int, hi: int, Ts: float, sc: Scenario,
              notes: list[str]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """(truth-like columns, controller-view columns) of the control cycles lo..hi.
 
@@ -337,10 +565,10 @@ def _columns(cycles: Sequence[_Cycle], lo: int, hi: int, Ts: float, sc: Scenario
     interpolated between its neighbours. Controller view: the last value received
     before the controller answered (held, as the controller holds it).
     """
-    ctrl = cycles[lo:hi + 1]
-    t = np.arange(len(ctrl)) * Ts
-    view = [c.view or {} for c in ctrl]
-    own = [c.frames for c in ctrl]
+    all_own = cyc.rows("own")
+    own = all_own[lo:hi + 1]
+    view = cyc.rows("view")[lo:hi + 1]
+    t = np.arange(len(own)) * Ts
     bus: dict[str, np.ndarray] = {"t": t}
     truth: dict[str, np.ndarray] = {"t": t}
 
@@ -380,7 +608,6 @@ def _columns(cycles: Sequence[_Cycle], lo: int, hi: int, Ts: float, sc: Scenario
 
     # drives
     rpm = 2 * math.pi / 60.0 / sc.drives.n
-    all_own = [c.frames for c in cycles]
     fallback = 0
     for j, (t1, t2) in enumerate(zip(TPDO1, TPDO2, strict=True), start=1):
         both(f"omega_m{j}", t1, "VelocityActual", rpm)
@@ -408,9 +635,10 @@ def _columns(cycles: Sequence[_Cycle], lo: int, hi: int, Ts: float, sc: Scenario
     if fallback:
         notes.append(f"{fallback} wheel-speed sample(s) from VelocityActual (the drive's "
                      "backward difference alone): no TPDO1 one SYNC later")
-    gaps = Counter({name: sum(name not in c.frames for c in ctrl)
+    n = hi - lo + 1
+    gaps = Counter({name: int(n - np.sum(cyc.has(name)[lo:hi + 1]))
                     for name in (*ROBOT_FRAMES, *CTRL_FRAMES)})
-    gaps = Counter({n: k for n, k in gaps.items() if 0 < k < len(ctrl)})
+    gaps = Counter({k: v for k, v in gaps.items() if 0 < v < n})
     if gaps:
         notes.append("frames missing in some control cycles (controller's view: last value "
                      "held; truth: interpolated): "
@@ -459,14 +687,6 @@ def _nan_metrics() -> dict[str, Any]:
     return out
 
 
-def _sync_period(cycles: Sequence[_Cycle]) -> float | None:
-    """Median spacing of consecutive SYNC timestamps (None without two of them)."""
-    ts = [(c.t if c.sync else None) for c in cycles]
-    d = [b - a for a, b in itertools.pairwise(ts)
-         if a is not None and b is not None and b > a]
-    return float(np.median(d)) if d else None
-
-
 def _timeseries(truth: Mapping[str, np.ndarray], bus: Mapping[str, np.ndarray],
                 sync_index: np.ndarray) -> Recorder:
     """timeseries.csv with the names every run uses (docs/TIMESERIES.md).
@@ -494,34 +714,68 @@ def _timeseries(truth: Mapping[str, np.ndarray], bus: Mapping[str, np.ndarray],
     return rec
 
 
+def _read_cycles(path: str | Path, Ts: float, codec: dbc.Codec | None
+                 ) -> tuple[_Cycles, ParseReport]:
+    """Stream the trace into per-channel cycles; the channel with most SYNCs is kept."""
+    report = ParseReport()
+    channels: dict[str | None, _Cycles] = {}
+    for f, position in decoded_frames(path, report, codec):
+        cyc = channels.get(f.channel)
+        if cyc is None:
+            if len(channels) >= MAX_CHANNELS:
+                report.skipped["other channel"] += 1
+                continue
+            cyc = channels[f.channel] = _Cycles(report.unit, Ts)
+        cyc.feed(f, position)
+    if not channels:
+        return _Cycles(report.unit, Ts), report
+    main = max(channels, key=lambda c: (channels[c].syncs, channels[c].frames))
+    report.skipped["other channel"] += sum(c.frames for k, c in channels.items() if k != main)
+    if not report.skipped["other channel"]:
+        del report.skipped["other channel"]
+    report.frames = channels[main].frames
+    report.channels = Counter({str(main): report.frames})
+    return channels[main], report
+
+
+def planned_cycles(sc: Scenario) -> int:
+    """Control periods of the scenario's manoeuvre (what a complete run's trace covers)."""
+    from bench.simulate import run_steps
+    from controllers.trajectory import desired_trajectory
+
+    return run_steps(desired_trajectory(sc.motion.spec), sc.control.Ts)
+
+
 def replay_trace(path: str | Path, scenario: Scenario | None = None, *,
                  codec: dbc.Codec | None = None) -> tuple[dict[str, Any], Recorder]:
     """Recompute a run's indexes from its trace: (metrics, timeseries).
 
     The metrics: INDEX_KEYS, ``per_wheel`` and ``T`` (reconstructed truth at the
-    SYNCs), ``"bus"`` (the controller's view, like a run's), and ``"replay"``
-    (records read, frames, cycles, skipped records by reason, unknown IDs, frame
-    types never seen, notes). Indexes that the trace cannot give are NaN (null in
-    JSON) with a note. Raises ReplayError only if the file cannot be read.
+    SYNCs), ``"bus"`` (the controller's view, like a run's), ``complete`` and
+    ``reasons`` (why the trace does not give the run's indexes honestly, empty
+    when it does), and ``"replay"`` (records read, frames, cycles, skipped
+    records by reason, unknown IDs, frame types never seen, notes). Indexes that
+    the trace cannot give are NaN (null in JSON) with a note. Raises ReplayError
+    only if the file cannot be read.
     """
     sc = scenario if scenario is not None else load_scenario()
-    frames, report = parse_trace(path, codec)
-    unit = report.unit
-    notes: list[str] = []
-    seen_all = {f.name for f in frames}
-    missing = [n for n in NEEDED_FRAMES if n not in seen_all]
-    for f, position in zip(frames, report.positions, strict=True):
-        if f.name.startswith("EMCY_") and int(f.signals.get("ErrorCode", 0)) != 0:
-            notes.append(f"{f.name} error code 0x{int(f.signals['ErrorCode']):04X} "
-                         f"at {unit} {position}")
-    stamps = [f.timestamp for f in frames if f.timestamp is not None]
-    back = sum(b < a for a, b in itertools.pairwise(stamps))
-    if back:
-        notes.append(f"timestamps go backwards {back} time(s): the trace is not in time "
-                     "order (frames are taken in file order)")
-    cycles = _cycles(frames, report.positions, unit, notes)
-    phase = _control_phase(cycles, notes) if cycles else None
     Ts = sc.control.Ts
+    cyc, report = _read_cycles(path, Ts, codec)
+    unit = report.unit
+    notes: list[str] = list(cyc.emcy)
+    if cyc.emcy_count > len(cyc.emcy):
+        notes.append(f"... {cyc.emcy_count - len(cyc.emcy)} more EMCY frame(s) with an error "
+                     "code")
+    missing = [n for n in NEEDED_FRAMES if n not in cyc.seen]
+    if cyc.back:
+        notes.append(f"timestamps go backwards {cyc.back} time(s): the trace is not in time "
+                     "order (frames are taken in file order)")
+    cyc.finish(notes)
+    reasons = cyc.reasons()
+    if report.damaged_at is not None:
+        reasons.append(f"the file is damaged at {unit} {report.damaged_at}: the rest of it "
+                       "cannot be read")
+    phase = _control_phase(cyc, notes) if len(cyc) else None
     info: dict[str, Any] = {**report.as_dict(), "cycles": 0, "enable_cycles": 0,
                             "Ts": Ts, "Ts_trace": None, "missing": missing, "notes": notes}
     metrics: dict[str, Any]
@@ -532,28 +786,34 @@ def replay_trace(path: str | Path, scenario: Scenario | None = None, *,
         truth: dict[str, np.ndarray] = {}
         bus: dict[str, np.ndarray] = {}
         sync_index = np.zeros(0)
+        reasons.append("no control phase in the trace")
     else:
         lo, hi = phase
-        Ts_trace = _sync_period(cycles[lo:hi + 1])
+        Ts_trace = cyc.sync_period(lo, hi)
         info["Ts_trace"] = Ts_trace
         if Ts_trace is not None and abs(Ts_trace - Ts) > 0.1 * Ts:
             notes.append(f"warning: SYNC period in the trace {Ts_trace * 1e3:.3f} ms differs "
                          f"from the scenario's Ts = {Ts * 1e3:.3f} ms by more than 10 %; "
                          "the scenario's Ts is used")
-        seen = {n for c in cycles[lo:hi + 1] for n in c.frames}
-        notes.extend(_why_missing(seen))
-        truth, bus = _columns(cycles, lo, hi, Ts, sc, notes)
+        notes.extend(_why_missing(cyc.names(lo, hi)))
+        truth, bus = _columns(cyc, lo, hi, Ts, sc, notes)
         metrics = quality_indexes(truth, energy=_energy(truth))
         metrics["bus"] = quality_indexes(bus)
-        first_pose = cycles[lo].end.get(dbc.REF_POSE)
-        if first_pose is not None:
-            x, y = float(first_pose["RefX"]), float(first_pose["RefY"])
-            if math.hypot(x, y) > 0.05:
-                notes.append(f"the reference pose starts at ({x:.3f}, {y:.3f}) m, the desired "
-                             "path at the origin (as the controller's): path errors include "
-                             "that offset")
+        end = cyc.rows("end")[lo]
+        x, y = end[_SLOT[(dbc.REF_POSE, "RefX")]], end[_SLOT[(dbc.REF_POSE, "RefY")]]
+        if not (math.isnan(x) or math.isnan(y)) and math.hypot(x, y) > 0.05:
+            notes.append(f"the reference pose starts at ({x:.3f}, {y:.3f}) m, the desired "
+                         "path at the origin (as the controller's): path errors include "
+                         "that offset")
         info.update(cycles=hi - lo + 1, enable_cycles=lo)
         sync_index = np.arange(lo, hi + 1, dtype=float)
+        planned = planned_cycles(sc)
+        if hi - lo < planned - _END_TOLERANCE:
+            reasons.append(f"the control phase covers {(hi - lo) * Ts:.3f} s, the scenario's "
+                           f"manoeuvre {planned * Ts:.3f} s: the trace ends (or the controller "
+                           "stopped) before the manoeuvre did")
+    metrics["complete"] = not reasons
+    metrics["reasons"] = reasons
     metrics["replay"] = info
     return metrics, _timeseries(truth, bus, sync_index)
 
