@@ -753,7 +753,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
                          "frames and at least two cycles with the controller's frames)")
     out = _out(args.out)
     write_replay(out, metrics, series)
-    print(format_text({"replay": metrics}))
+    complete = metrics["complete"]
+    if complete or args.accept_partial:
+        print(format_text({"replay": metrics}))
+    else:
+        print(f"partial replay: the trace does not give the run's indexes honestly; what it "
+              f"gives ({metrics['T']:.2f} s) is in metrics.json (\"complete\": false), not "
+              "shown as a result (--accept-partial shows it and exits 0)")
     print(f"{info['frames']} frames, {info['cycles']} control cycles; "
           f"skipped {info['skipped_lines']} {info['unit']}(s)"
           + (f" ({skipped})" if skipped else ""))
@@ -765,7 +771,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
         for note in info["notes"]:
             print(f"note: {note}")
     print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'}")
-    return 0
+    for reason in metrics["reasons"]:
+        print(f"skidbench: replay incomplete: {reason}", file=sys.stderr)
+    return 0 if complete or args.accept_partial else 1
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -911,6 +919,9 @@ def add_replay(sub: Subparsers) -> None:
     _add_scenario_args(p)
     _add_dbc_arg(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--accept-partial", action="store_true",
+                   help="exit 0 and show the indexes of an incomplete trace (duplicated "
+                        "frames, time gaps, ends before the manoeuvre, damaged file)")
 
 
 def add_busload(sub: Subparsers) -> None:

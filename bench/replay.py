@@ -439,7 +439,8 @@ class _Cycles:
         real = t[np.frombuffer(self.sync, dtype=np.uint8).astype(bool) & np.isfinite(t)]
         dt = np.diff(real)
         for i in np.flatnonzero(dt > GAP_PERIODS * period):
-            gaps.append(f"{dt[i]:.3f} s without SYNC after t = {real[i]:.3f} s")
+            gaps.append(f"{dt[i]:.3f} s without SYNC, {real[i] - real[0]:.3f} s after the "
+                        "first SYNC")
             periods += round(dt[i] / period) - 1
         if gaps:
             out.append(f"{len(gaps)} gap(s) of more than {GAP_PERIODS} periods in the trace, "

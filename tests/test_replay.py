@@ -345,7 +345,7 @@ def test_cli_replay_writes_metrics(tmp_path, run, capsys) -> None:
 
 def test_cli_replay_reports_skips(tmp_path, lines, capsys) -> None:
     trace = _write(tmp_path, "t.log", [*lines[:400], "garbage", "(1.0) can0 7E5#00"])
-    assert main(["replay", trace, "--out", str(tmp_path / "r")]) == 0
+    assert main(["replay", trace, "--out", str(tmp_path / "r"), "--accept-partial"]) == 0
     out = capsys.readouterr().out
     assert "1 unparseable line" in out and "unknown IDs: 7E5 x1" in out
 
