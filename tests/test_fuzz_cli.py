@@ -1,0 +1,52 @@
+"""Fuzz the CLI's inputs (scenario TOML, --set, --fault, --vary): exit 0 or 2, never 1,
+never a traceback; an earlier --out left byte-identical unless the command completed.
+
+The strategies and properties live in benchmarks/fuzz_cli.py, which runs them with a
+long budget; here each runs a few derandomized examples (a few seconds in all) plus
+the inputs the fuzzer once found to crash (``@example``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+from hypothesis import HealthCheck, example, given, settings
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz_cli.py"
+_spec = importlib.util.spec_from_file_location("skidbench_script_fuzz_cli", _PATH)
+assert _spec is not None and _spec.loader is not None
+fuzz = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = fuzz
+_spec.loader.exec_module(fuzz)
+
+FEW = settings(max_examples=20, deadline=None, derandomize=True, database=None,
+               suppress_health_check=list(HealthCheck))
+
+
+@FEW
+@given(*fuzz.PROPERTIES["scenario"][1])
+@example(b"[robot]\nmass = " + b"[" * 100_000 + b"\n", [])
+@example(b"\xff\xfe[robot]\n", [])
+def test_fuzz_scenario_files(doc: bytes, sets: list[str]) -> None:
+    fuzz.prop_scenario(doc, sets)
+
+
+@FEW
+@given(*fuzz.PROPERTIES["set"][1])
+@example(["robot.mass=" + "[" * 5000])
+def test_fuzz_set_options(sets: list[str]) -> None:
+    fuzz.prop_set(sets)
+
+
+@settings(FEW, max_examples=6)
+@given(*fuzz.PROPERTIES["fault"][1])
+def test_fuzz_fault_options(faults: list[str]) -> None:
+    fuzz.prop_fault(faults)
+
+
+@settings(FEW, max_examples=6)
+@given(*fuzz.PROPERTIES["vary"][1])
+def test_fuzz_vary_options(vary: list[str]) -> None:
+    fuzz.prop_vary(vary)
