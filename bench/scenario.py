@@ -280,6 +280,8 @@ _ELEMENT = re.compile(r"^(\w+)\[(\d+)\]$")
 def _number(key: str, value: Any, *, integer: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ScenarioError(f"{key} must be a number, got {value!r}")
+    if isinstance(value, int) and abs(value) >= 2**63:  # TOML's range (float() overflows)
+        raise ScenarioError(f"{key} must be within +-2**63, got {value}")
     if integer and (not float(value).is_integer()):
         raise ScenarioError(f"{key} must be an integer, got {value!r}")
     if not math.isfinite(value):
@@ -459,6 +461,8 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
     if "seed" not in raw:
         raise ScenarioError("missing key seed")
     seed = int(_number("seed", raw["seed"], integer=True))
+    if seed < 0:  # numpy's generators take a non-negative seed
+        raise ScenarioError(f"seed must be >= 0, got {seed}")
     parts = {}
     for name, cls in SECTIONS.items():
         if name not in raw:

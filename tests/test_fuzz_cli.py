@@ -36,6 +36,8 @@ def test_fuzz_scenario_files(doc: bytes, sets: list[str]) -> None:
 @FEW
 @given(*fuzz.PROPERTIES["set"][1])
 @example(["robot.mass=" + "[" * 5000])
+@example(["seed=-1"])  # numpy's ValueError: an internal error (exit 1)
+@example(["robot.mass=" + "9" * 400])  # float() overflow: an internal error (exit 1)
 def test_fuzz_set_options(sets: list[str]) -> None:
     fuzz.prop_set(sets)
 
