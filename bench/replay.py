@@ -47,6 +47,7 @@ import dbc
 from bench.metrics import INDEX_KEYS, quality_indexes
 from bench.outputs import write_json
 from bench.scenario import Scenario, load_scenario
+from bench.simulate import MAX_RUN_CYCLES
 from bench.timeseries import Recorder
 from canbus.frame import Frame
 from canbus.tracereader import TraceReadError, frame_problem, read_trace, record_unit
@@ -75,6 +76,9 @@ GAP_PERIODS - 1 SYNCs missing by the counter) is a gap: the replay is incomplete
 MAX_RESTORED_GAP = 12_000
 """Longest gap (periods) rebuilt as empty cycles on the grid (60 s at 200 Hz); a longer
 one, or a timestamp jump, keeps the grid contiguous and is only reported."""
+MAX_CYCLES = 2 * MAX_RUN_CYCLES
+"""Most cycles a replay holds (10 min at 200 Hz, twice the longest run the bench makes):
+past them a trace is still read and counted but its cycles are not kept (incomplete)."""
 MAX_CHANNELS = 8
 """Channels followed at once (the one with most SYNCs is replayed); frames of further
 channels are skipped as 'other channel'."""
@@ -246,6 +250,9 @@ class _Cycles:
         self.last_stamp: float | None = None
         self.last_sync_t: float | None = None
         self.previous: tuple[str, Mapping[str, float]] | None = None
+        self.restored_total = 0  # cycles rebuilt from counter or time gaps
+        self.unrestored = 0  # lost cycles not rebuilt: over the restore budget
+        self.full = False  # MAX_CYCLES reached: later frames are counted, not kept
 
     def __len__(self) -> int:
         return len(self.sync)
@@ -259,6 +266,9 @@ class _Cycles:
 
     def _append(self, own: Sequence[float], view: Sequence[float], t: float | None,
                 counter: int | None, sync: bool, restored: bool, present: int) -> None:
+        if len(self.sync) >= MAX_CYCLES:
+            self.full = True
+            return
         self.own.extend(own)
         self.view.extend(view)
         self.end.extend(self.state)
@@ -320,6 +330,8 @@ class _Cycles:
     def feed(self, f: Frame, position: int) -> None:
         """One frame, in file order."""
         self.frames += 1
+        if self.full:
+            return
         self.seen.add(f.name)
         if f.timestamp is not None:
             if self.last_stamp is not None and f.timestamp < self.last_stamp:
@@ -350,6 +362,8 @@ class _Cycles:
                 self.dup += 1  # the same SYNC counter twice, nothing between
                 return
         self._close()
+        if self.full:
+            return
         lost = self._lost_syncs(counter, f.timestamp, position)
         prev = self.counter[-1] if len(self) else None
         if counter is not None and prev is not None and counter == prev:
@@ -361,6 +375,10 @@ class _Cycles:
                 self.dup += present.bit_count()
             else:
                 self.repeated_counters.append(f"{self.unit} {position}")
+        if lost and self.restored_total + lost > self.syncs + MAX_RESTORED_GAP:
+            self.unrestored += lost  # more lost than read: a hostile or broken trace
+            lost = 0
+        self.restored_total += lost
         for i in range(1, lost + 1):
             self.lost += 1
             self._append(_NAN_ROW, self.state, None,
@@ -433,6 +451,12 @@ class _Cycles:
         if self.repeated_counters:
             out.append(f"the SYNC counter repeats {len(self.repeated_counters)} time(s) "
                        f"(first at {self.repeated_counters[0]}): cycles logged twice")
+        if self.full:
+            out.append(f"the trace holds more than {MAX_CYCLES} control cycles (twice the "
+                       "longest run): the rest of it was read but not replayed")
+        if self.unrestored:
+            out.append(f"{self.unrestored} lost SYNC(s) not rebuilt: more than the trace's "
+                       f"own SYNCs plus {MAX_RESTORED_GAP}")
         gaps, periods = list(self.gaps), self.gap_periods
         period = self.sync_period(0, len(self) - 1) or self.Ts
         t = np.frombuffer(self.t, dtype=float) if len(self.t) else np.zeros(0)
@@ -709,10 +733,10 @@ def _timeseries(truth: Mapping[str, np.ndarray], bus: Mapping[str, np.ndarray],
     view_keys += [(f"{p}{j}", f"{p}{j}") for p in ("omega_m", "i_m", "u_m") for j in range(1, 5)]
     cols = [("sync", sync_index)] + [(name, truth[k]) for name, k in truth_keys if k in truth]
     cols += [(name, bus[k]) for name, k in view_keys if k in bus]
-    rec = Recorder([c for c, _ in cols])
-    if len(sync_index):
-        rec.rows = np.column_stack([v for _, v in cols]).tolist()
-    return rec
+    names = [c for c, _ in cols]
+    if not len(sync_index):
+        return Recorder(names)
+    return Recorder.adopt(names, np.column_stack([v for _, v in cols]).astype(float))
 
 
 def _read_cycles(path: str | Path, Ts: float, codec: dbc.Codec | None

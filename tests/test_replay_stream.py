@@ -160,3 +160,25 @@ def test_cli_exits_1_on_a_partial_replay_unless_accepted(tmp_path, sc, lines, ca
     assert main(["replay", str(_write(tmp_path / "all.log", lines)), "--out", str(out),
                  *sets]) == 0
     assert json.loads((out / "metrics.json").read_text())["complete"] is True
+
+
+def test_a_trace_longer_than_the_bound_is_read_but_not_held(tmp_path, sc, lines, monkeypatch
+                                                            ) -> None:
+    import bench.replay as rp
+
+    monkeypatch.setattr(rp, "MAX_CYCLES", 300)
+    m = replay(_write(tmp_path / "t.log", lines), sc)
+    assert not m["complete"] and m["replay"]["cycles"] <= 300
+    assert any("more than 300 control cycles" in r for r in m["reasons"]), m["reasons"]
+    assert m["replay"]["lines"] == len(lines)  # every line still read and counted
+
+
+def test_lost_syncs_rebuilt_are_bounded_by_the_syncs_read(tmp_path, sc, monkeypatch) -> None:
+    import bench.replay as rp
+
+    monkeypatch.setattr(rp, "MAX_RESTORED_GAP", 10)
+    # 100 SYNCs without timestamps, each claiming 20 lost before it (a counter step of 21)
+    trace = _write(tmp_path / "jumps.log",
+                   [f"can0 080 [1] {(21 * k) % 240 + 1:02X}" for k in range(100)])
+    m = replay(trace, sc)
+    assert any("not rebuilt" in r for r in m["reasons"]), m["reasons"]
