@@ -24,6 +24,7 @@ import math
 import sys
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -106,23 +107,39 @@ set_values = st.one_of(numbers.map(lambda v: _toml_value(v) if not isinstance(v,
 set_keys = st.one_of(st.sampled_from(KEYS), st.sampled_from(KEYS).map(lambda k: k + "[2]"),
                      st.sampled_from(["seed", "ground.patches[0].mu_s", "x.y.z", "", "."]),
                      st.text(max_size=20))
-set_options = st.builds(lambda k, v, eq: f"{k}{eq}{v}", set_keys, set_values,
-                        st.sampled_from(["=", "=", "", "=="]))
+plausible = st.floats(min_value=0.001, max_value=100.0).map(lambda v: f"{v:.4g}")
+set_noise = st.builds(lambda k, v, eq: f"{k}{eq}{v}", set_keys, set_values,
+                      st.sampled_from(["=", "=", "", "=="]))
+set_plausible = st.builds(lambda k, v: f"{k}={v}",
+                          st.sampled_from([k for k in KEYS if not k.startswith("motion.")]),
+                          plausible)
+set_options = st.one_of(set_plausible, set_noise)
+"""Half near a valid override (a known key, a plausible number: a run follows), half noise."""
 
 fault_values = st.one_of(numbers.map(str), st.sampled_from([*NODES, "tx", "rx", "0x181",
                                                             "0x180-0x1FF", "0x181+0x281"]),
                          st.text(max_size=12))
-fault_options = st.builds(
-    lambda kind, items: kind + (":" + ",".join(f"{k}={v}" for k, v in items) if items else ""),
-    st.one_of(st.sampled_from(KINDS), st.text(max_size=10)),
-    st.lists(st.tuples(st.one_of(st.sampled_from(FAULT_KEYS), st.text(max_size=6)),
-                       fault_values), max_size=4))
+fault_options = st.one_of(
+    st.builds(lambda kind, start: f"{kind}:start={start:.3g}", st.sampled_from(KINDS),
+              st.floats(0.0, 1.0)),
+    st.builds(
+        lambda kind, items: kind + (":" + ",".join(f"{k}={v}" for k, v in items) if items
+                                    else ""),
+        st.one_of(st.sampled_from(KINDS), st.text(max_size=10)),
+        st.lists(st.tuples(st.one_of(st.sampled_from(FAULT_KEYS), st.text(max_size=6)),
+                           fault_values), max_size=4)))
 
 vary_args = st.lists(st.one_of(numbers.map(_toml_value), st.text(max_size=8)), max_size=4)
-vary_options = st.builds(
+vary_noise = st.builds(
     lambda key, dist, args, close: f"{key}={dist}({','.join(args)}{close}",
     set_keys, st.one_of(st.sampled_from(DISTRIBUTIONS), st.text(max_size=8)), vary_args,
     st.sampled_from([")", ")", "", "))"]))
+vary_plausible = st.builds(
+    lambda key, dist, a, b: f"{key}={dist}({a:.4g},{b:.4g})",
+    st.sampled_from([k for k in KEYS if not k.startswith("motion.")]),
+    st.sampled_from(["uniform", "normal", "lognormal", "choice"]),
+    st.floats(0.001, 50.0), st.floats(0.001, 50.0))
+vary_options = st.one_of(vary_plausible, vary_noise)
 
 
 # -------------------------------------------------------------------- property
@@ -137,6 +154,10 @@ def call_cli(argv: Sequence[str]) -> tuple[int, str, str]:
         except SystemExit as exc:  # argparse
             code = exc.code if isinstance(exc.code, int) else 2
     return code, out.getvalue(), err.getvalue()
+
+
+EXITS: Counter[int] = Counter()
+"""Exit codes seen (how often the fuzzer reached a run that completed)."""
 
 
 def _snapshot(d: Path) -> dict[str, bytes]:
@@ -158,6 +179,7 @@ def check_cli(argv_of: Callable[[Path], list[str]], may_stop: bool = False) -> N
         before = _snapshot(out)
         argv = [*argv_of(d), "--out", str(out)]
         code, _, stderr = call_cli(argv)
+        EXITS[code] += 1
         assert "Traceback" not in stderr and "internal error" not in stderr, stderr[-500:]
         if may_stop and code == 1 and " stopped: " in stderr:
             return
@@ -238,6 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     failed = 0
     for name in args.only or PROPERTIES:
+        EXITS.clear()
         t0 = time.perf_counter()
         try:
             fuzz(name, args.examples, args.seed, derandomize=False)
@@ -247,7 +270,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             failed += 1
         wall = time.perf_counter() - t0
         print(f"{name:9s} {args.examples} examples in {wall:7.1f} s "
-              f"({args.examples / wall:6.1f} examples/s): {status}", flush=True)
+              f"({args.examples / wall:6.1f} examples/s; exits "
+              + ", ".join(f"{c}: {n}" for c, n in sorted(EXITS.items())) + f"): {status}",
+              flush=True)
     return 1 if failed else 0
 
 

@@ -21,7 +21,7 @@ fuzz = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = fuzz
 _spec.loader.exec_module(fuzz)
 
-FEW = settings(max_examples=20, deadline=None, derandomize=True, database=None,
+FEW = settings(max_examples=12, deadline=None, derandomize=True, database=None,
                suppress_health_check=list(HealthCheck))
 
 
@@ -42,13 +42,13 @@ def test_fuzz_set_options(sets: list[str]) -> None:
     fuzz.prop_set(sets)
 
 
-@settings(FEW, max_examples=6)
+@settings(FEW, max_examples=5)
 @given(*fuzz.PROPERTIES["fault"][1])
 def test_fuzz_fault_options(faults: list[str]) -> None:
     fuzz.prop_fault(faults)
 
 
-@settings(FEW, max_examples=6)
+@settings(FEW, max_examples=5)
 @given(*fuzz.PROPERTIES["vary"][1])
 def test_fuzz_vary_options(vary: list[str]) -> None:
     fuzz.prop_vary(vary)
