@@ -50,5 +50,6 @@ def test_fuzz_fault_options(faults: list[str]) -> None:
 
 @settings(FEW, max_examples=5)
 @given(*fuzz.PROPERTIES["vary"][1])
+@example(["ground.mu_s=choice(" + "[" * 5000 + ")"])  # RecursionError: exit 1
 def test_fuzz_vary_options(vary: list[str]) -> None:
     fuzz.prop_vary(vary)

@@ -116,7 +116,7 @@ def parse_distribution(text: str) -> Distribution:
     name, inner = m.group(1).lower(), m.group(2)
     try:
         args = tuple(tomllib.loads(f"v = [{inner}]")["v"])
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):  # RecursionError: nested too deep
         raise DistributionError(f"{text!r}: cannot read the arguments {inner!r} "
                                 "(numbers or TOML values separated by commas)") from None
     if name == "choice":
