@@ -116,9 +116,10 @@ set_plausible = st.builds(lambda k, v: f"{k}={v}",
 set_options = st.one_of(set_plausible, set_noise)
 """Half near a valid override (a known key, a plausible number: a run follows), half noise."""
 
+deep = st.integers(1, 3000).map(lambda d: "[" * d + "1" + "]" * (d // 2))
 fault_values = st.one_of(numbers.map(str), st.sampled_from([*NODES, "tx", "rx", "0x181",
                                                             "0x180-0x1FF", "0x181+0x281"]),
-                         st.text(max_size=12))
+                         st.text(max_size=12), deep)
 fault_options = st.one_of(
     st.builds(lambda kind, start: f"{kind}:start={start:.3g}", st.sampled_from(KINDS),
               st.floats(0.0, 1.0)),
@@ -129,7 +130,8 @@ fault_options = st.one_of(
         st.lists(st.tuples(st.one_of(st.sampled_from(FAULT_KEYS), st.text(max_size=6)),
                            fault_values), max_size=4)))
 
-vary_args = st.lists(st.one_of(numbers.map(_toml_value), st.text(max_size=8)), max_size=4)
+vary_args = st.lists(st.one_of(numbers.map(_toml_value), st.text(max_size=8), deep),
+                     max_size=4)
 vary_noise = st.builds(
     lambda key, dist, args, close: f"{key}={dist}({','.join(args)}{close}",
     set_keys, st.one_of(st.sampled_from(DISTRIBUTIONS), st.text(max_size=8)), vary_args,
