@@ -242,8 +242,7 @@ class _Cycles:
         self.duplicates = 0  # frames logged twice: same ID, data and timestamp
         self.repeated_counters: list[str] = []
         self.jumps: list[str] = []
-        self.gaps: list[str] = []
-        self.gap_periods = 0
+        self.gaps: list[tuple[int, int, str, int]] = []  # first, last cycle, what, periods
         self.emcy: list[str] = []
         self.emcy_count = 0
         self.back = 0
@@ -322,9 +321,8 @@ class _Cycles:
             self.jumps.append(f"{self.unit} {position}: {prev} -> {counter}")
             return 0
         if dt is None and gap - 1 >= GAP_PERIODS - 1:
-            self.gaps.append(f"{gap - 1} SYNC(s) missing by the counter before {self.unit} "
-                             f"{position}")
-            self.gap_periods += gap - 1
+            self.gaps.append((len(self), len(self) + gap - 1, f"{gap - 1} SYNC(s) missing by "
+                              f"the counter before {self.unit} {position}", gap - 1))
         return max(gap - 1, 0)
 
     def feed(self, f: Frame, position: int) -> None:
@@ -442,8 +440,12 @@ class _Cycles:
             notes.append(f"{self.dup} frame(s) arrived twice within a cycle; the later value "
                          "was used")
 
-    def reasons(self) -> list[str]:
-        """Why these cycles do not give the run's indexes honestly (empty: they do)."""
+    def reasons(self, phase: tuple[int, int] | None) -> list[str]:
+        """Why these cycles do not give the run's indexes honestly (empty: they do).
+
+        Gaps count when they touch the control phase ``phase`` (its first and last
+        cycle, and the one after it, which the wheel speeds read), or anywhere without one.
+        """
         out = []
         if self.duplicates:
             out.append(f"{self.duplicates} frame(s) logged twice (same ID, data and "
@@ -457,15 +459,21 @@ class _Cycles:
         if self.unrestored:
             out.append(f"{self.unrestored} lost SYNC(s) not rebuilt: more than the trace's "
                        f"own SYNCs plus {MAX_RESTORED_GAP}")
-        gaps, periods = list(self.gaps), self.gap_periods
+        found = list(self.gaps)
         period = self.sync_period(0, len(self) - 1) or self.Ts
         t = np.frombuffer(self.t, dtype=float) if len(self.t) else np.zeros(0)
-        real = t[np.frombuffer(self.sync, dtype=np.uint8).astype(bool) & np.isfinite(t)]
+        index = np.flatnonzero(np.frombuffer(self.sync, dtype=np.uint8).astype(bool)
+                               & np.isfinite(t))
+        real = t[index]
         dt = np.diff(real)
         for i in np.flatnonzero(dt > GAP_PERIODS * period):
-            gaps.append(f"{dt[i]:.3f} s without SYNC, {real[i] - real[0]:.3f} s after the "
-                        "first SYNC")
-            periods += round(dt[i] / period) - 1
+            found.append((int(index[i]) + 1, int(index[i + 1]),
+                          f"{dt[i]:.3f} s without SYNC, {real[i] - real[0]:.3f} s after the "
+                          "first SYNC", round(dt[i] / period) - 1))
+        lo, hi = phase if phase is not None else (0, len(self))
+        touching = sorted(g for g in found if g[0] <= hi + 1 and g[1] >= lo)
+        gaps = [g[2] for g in touching]
+        periods = sum(g[3] for g in touching)
         if gaps:
             out.append(f"{len(gaps)} gap(s) of more than {GAP_PERIODS} periods in the trace, "
                        f"{periods} control period(s) in all (first: {gaps[0]}): frames lost, "
@@ -796,11 +804,11 @@ def replay_trace(path: str | Path, scenario: Scenario | None = None, *,
         notes.append(f"timestamps go backwards {cyc.back} time(s): the trace is not in time "
                      "order (frames are taken in file order)")
     cyc.finish(notes)
-    reasons = cyc.reasons()
+    phase = _control_phase(cyc, notes) if len(cyc) else None
+    reasons = cyc.reasons(phase)
     if report.damaged_at is not None:
         reasons.append(f"the file is damaged at {unit} {report.damaged_at}: the rest of it "
                        "cannot be read")
-    phase = _control_phase(cyc, notes) if len(cyc) else None
     info: dict[str, Any] = {**report.as_dict(), "cycles": 0, "enable_cycles": 0,
                             "Ts": Ts, "Ts_trace": None, "missing": missing, "notes": notes}
     metrics: dict[str, Any]

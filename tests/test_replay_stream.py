@@ -182,3 +182,12 @@ def test_lost_syncs_rebuilt_are_bounded_by_the_syncs_read(tmp_path, sc, monkeypa
                    [f"can0 080 [1] {(21 * k) % 240 + 1:02X}" for k in range(100)])
     m = replay(trace, sc)
     assert any("not rebuilt" in r for r in m["reasons"]), m["reasons"]
+
+
+def test_a_gap_before_the_control_phase_does_not_count(tmp_path, sc, lines, clean) -> None:
+    first = next(i for i, line in enumerate(lines) if " 080#" in line)
+    t0 = float(lines[first].split()[0].strip("()"))
+    early = f"({t0 - 1.0:.6f}) can0 080#F0"  # a SYNC 1 s before the run's first one
+    m = replay(_write(tmp_path / "early.log", [*lines[:first], early, *lines[first:]]), sc)
+    assert m["complete"], m["reasons"]
+    assert m["e_p_max"] == clean["e_p_max"] and m["E"] == clean["E"]
