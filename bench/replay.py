@@ -240,8 +240,10 @@ class _Cycles:
         self.seen: set[str] = set()
         self.lost = self.repeats = self.dup = 0
         self.duplicates = 0  # frames logged twice: same ID, data and timestamp
-        self.repeated_counters: list[str] = []
-        self.jumps: list[str] = []
+        self.repeated_counters = 0
+        self.first_repeat = ""
+        self.jumps = 0
+        self.first_jumps: list[str] = []  # the first five, for the note
         self.gaps: list[tuple[int, int, str, int]] = []  # first, last cycle, what, periods
         self.emcy: list[str] = []
         self.emcy_count = 0
@@ -318,7 +320,9 @@ class _Cycles:
             if 1 <= by_time <= MAX_RESTORED_GAP and by_time % _SYNC_COUNTER_MAX == gap:
                 return by_time - 1  # the counter wrapped: the time says how often
         if gap - 1 > _MAX_LOST_SYNCS:
-            self.jumps.append(f"{self.unit} {position}: {prev} -> {counter}")
+            self.jumps += 1
+            if len(self.first_jumps) < 5:
+                self.first_jumps.append(f"{self.unit} {position}: {prev} -> {counter}")
             return 0
         if dt is None and gap - 1 >= GAP_PERIODS - 1:
             self.gaps.append((len(self), len(self) + gap - 1, f"{gap - 1} SYNC(s) missing by "
@@ -372,7 +376,8 @@ class _Cycles:
                 self.repeats -= 1
                 self.dup += present.bit_count()
             else:
-                self.repeated_counters.append(f"{self.unit} {position}")
+                self.repeated_counters += 1
+                self.first_repeat = self.first_repeat or f"{self.unit} {position}"
         if lost and self.restored_total + lost > self.syncs + MAX_RESTORED_GAP:
             self.unrestored += lost  # more lost than read: a hostile or broken trace
             lost = 0
@@ -435,7 +440,7 @@ class _Cycles:
                          "controller's answer)")
         if self.jumps:
             notes.append("SYNC counter jumps taken as resets (no cycles restored): "
-                         + "; ".join(self.jumps[:5]) + (" ..." if len(self.jumps) > 5 else ""))
+                         + "; ".join(self.first_jumps) + (" ..." if self.jumps > 5 else ""))
         if self.dup:
             notes.append(f"{self.dup} frame(s) arrived twice within a cycle; the later value "
                          "was used")
@@ -451,8 +456,8 @@ class _Cycles:
             out.append(f"{self.duplicates} frame(s) logged twice (same ID, data and "
                        "timestamp): dropped, but the trace is not what the bus carried")
         if self.repeated_counters:
-            out.append(f"the SYNC counter repeats {len(self.repeated_counters)} time(s) "
-                       f"(first at {self.repeated_counters[0]}): cycles logged twice")
+            out.append(f"the SYNC counter repeats {self.repeated_counters} time(s) "
+                       f"(first at {self.first_repeat}): cycles logged twice")
         if self.full:
             out.append(f"the trace holds more than {MAX_CYCLES} control cycles (twice the "
                        "longest run): the rest of it was read but not replayed")
