@@ -191,3 +191,15 @@ def test_a_gap_before_the_control_phase_does_not_count(tmp_path, sc, lines, clea
     m = replay(_write(tmp_path / "early.log", [*lines[:first], early, *lines[first:]]), sc)
     assert m["complete"], m["reasons"]
     assert m["e_p_max"] == clean["e_p_max"] and m["E"] == clean["E"]
+
+
+def test_a_gz_cut_in_half_is_a_damaged_file(tmp_path, sc, trace) -> None:
+    import gzip
+
+    whole = gzip.compress(trace.read_bytes())
+    cut = tmp_path / "trace.log.gz"
+    cut.write_bytes(whole[: len(whole) // 2])
+    m = replay(cut, sc)
+    assert not m["complete"]
+    assert any("the file is damaged at line" in r for r in m["reasons"]), m["reasons"]
+    assert any("before the manoeuvre" in r for r in m["reasons"]), m["reasons"]
