@@ -1,9 +1,9 @@
 """Replay speed and memory: frames/s against python-can's bare reader of the same file.
 
 ``python benchmarks/replay_speed.py [--copies N]`` records one short bench run
-(controller B on the in-process bus), tiles its candump trace ``N`` times
-(default 20; each copy's timestamps shifted past the previous one's end) and
-measures, on that file:
+(controller B on the in-process bus; ``--trace FILE`` takes its trace instead),
+tiles its candump trace ``N`` times (default 20; each copy's timestamps shifted
+past the previous one's end) and measures, on that file:
 
 * the baseline: python-can's ``CanutilsLogReader`` iterating every frame (no
   decoding, nothing kept), frames/s;
@@ -72,15 +72,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--copies", type=int, default=20)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--trace", metavar="FILE", help="a candump -L trace of the short run to "
+                    "tile (default: record one)")
     args = ap.parse_args(argv)
     sc = load_scenario(overrides=SHORT)
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        one = d / "trace.log"
-        res = run_on_bus(sc, "B", trace_path=one)
-        if res.outcome.exit_code != 0:
-            print(f"the bench run failed: {res.outcome.reason}", file=sys.stderr)
-            return 1
+        one = Path(args.trace) if args.trace else d / "trace.log"
+        if not args.trace:
+            res = run_on_bus(sc, "B", trace_path=one)
+            if res.outcome.exit_code != 0:
+                print(f"the bench run failed: {res.outcome.reason}", file=sys.stderr)
+                return 1
         big = tiled(one, args.copies, d / "tiled.log")
         frames = sum(1 for _ in can.CanutilsLogReader(big))
         size = big.stat().st_size

@@ -53,3 +53,9 @@ def test_fuzz_fault_options(faults: list[str]) -> None:
 @example(["ground.mu_s=choice(" + "[" * 5000 + ")"])  # RecursionError: exit 1
 def test_fuzz_vary_options(vary: list[str]) -> None:
     fuzz.prop_vary(vary)
+
+
+def test_fuzz_benchmark_runs_every_property(capsys) -> None:
+    assert fuzz.main(["--examples", "2", "--seed", "0"]) == 0
+    out = capsys.readouterr().out
+    assert all(f"{name} " in out for name in fuzz.PROPERTIES) and "FAILED" not in out

@@ -203,3 +203,15 @@ def test_a_gz_cut_in_half_is_a_damaged_file(tmp_path, sc, trace) -> None:
     assert not m["complete"]
     assert any("the file is damaged at line" in r for r in m["reasons"]), m["reasons"]
     assert any("before the manoeuvre" in r for r in m["reasons"]), m["reasons"]
+
+
+def test_replay_speed_benchmark_reports_its_figures(load_script, lines, tmp_path, capsys
+                                                   ) -> None:
+    script = load_script(Path(__file__).resolve().parents[1] / "benchmarks" / "replay_speed.py")
+    head = _write(tmp_path / "head.log", lines[:3000])  # a tiny workload: figures, no timing
+    assert script.main(["--copies", "2", "--repeat", "1", "--trace", str(head)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    figures = json.loads(last)
+    assert figures["frames"] > 0 and figures["replay_frames_per_s"] > 0
+    assert figures["baseline_frames_per_s"] > 0 and figures["cycles_all"] > figures[
+        "cycles_one_copy"]
