@@ -98,3 +98,12 @@ def test_other_input_files_refuse_devices_and_oversized_files(tmp_path, capsys, 
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "bytes" in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_campaign_definition_nested_too_deep_is_a_usage_error(tmp_path, capsys) -> None:
+    out = tmp_path / "campaign"
+    out.mkdir()
+    (out / "campaign.json").write_text("[" * 100_000)
+    code = main(["montecarlo", "--resume", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "is not a campaign definition" in err[0], err

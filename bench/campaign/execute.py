@@ -45,7 +45,7 @@ def stored_campaign(out: Path, scenario_file: str | None = None) -> Campaign:
         data = json.loads(path.read_text())
         return Campaign.from_definition(data["definition"], data.get("scenario_file")
                                         if scenario_file is None else scenario_file)
-    except (ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:  # Recursion: too deep
         raise CampaignError(f"{path} is not a campaign definition: {exc}") from None
 
 
