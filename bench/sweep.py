@@ -50,10 +50,16 @@ def plan(param: str, raw_values: Sequence[str], controllers: str,
         raise ScenarioError("a sweep needs at least one value")
     if not controllers or any(c not in "ABCD" for c in controllers):
         raise ScenarioError(f"--controllers {controllers!r}: use letters from ABCD")
+    load_scenario(scenario_file, overrides)  # a bad --set is named as one
     values, scenarios = [], []
     for text in raw_values:
-        _, value = parse_override(f"{param}={text}")
-        sc = load_scenario(scenario_file, [*overrides, f"{param}={text}"])
+        item = f"{param}={text}"
+        _, value = parse_override(item)
+        try:
+            sc = load_scenario(scenario_file, [*overrides, item])
+        except ScenarioError as exc:  # said of --param/--values, not of a --set never given
+            raise ScenarioError(str(exc).replace(f"--set {item!r}",
+                                                 f"--param {param} (value {text})", 1)) from None
         if sc.faults:
             raise ScenarioError("a sweep does not inject [[faults]]: run them with skidbench "
                                 "run or compare, or the fault matrix (skidbench faults)")

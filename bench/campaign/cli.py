@@ -11,7 +11,9 @@ from typing import Any
 
 from bench.campaign.distributions import SYNTAX, TAIL
 from bench.campaign.plan import (
+    CONFIRM_RUNS,
     CONTROLLERS,
+    MAX_RUNS,
     SAMPLING,
     Campaign,
     CampaignError,
@@ -87,6 +89,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                             "(its workers need skidbench installed)")
     p.add_argument("--resume", action="store_true",
                    help="continue the campaign in DIR: run only the missing runs")
+    p.add_argument("--yes", action="store_true",
+                   help=f"plan more than {CONFIRM_RUNS} runs (samples x controllers; at most "
+                        f"{MAX_RUNS})")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.set_defaults(func=cmd_montecarlo)
@@ -154,11 +159,13 @@ def cmd_montecarlo(args: argparse.Namespace, after_sample=None) -> int:
     from bench.campaign.progress import Progress
     from bench.outputs import out_dir
 
-    out = out_dir(args.out)
     if args.resume and all(getattr(args, n) is None for n in DEFINING):
-        campaign = stored_campaign(out)
+        out = out_dir(args.out)
+        campaign = stored_campaign(out)  # accepted when it was planned
     else:
         campaign = build_campaign(args)
+        campaign.check_size(args.yes)  # before anything in --out is touched
+        out = out_dir(args.out)
     store = check_output(out, campaign, args.resume)
     total = campaign.samples * len(campaign.controllers)
     done = len(store.read())

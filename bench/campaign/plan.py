@@ -38,6 +38,10 @@ from bench.terrain import PATCH_KEYS
 SAMPLING = ("lhs", "random")
 """Latin hypercube (default) or independent uniform draws."""
 CONTROLLERS = "ABCD"
+CONFIRM_RUNS = 10_000
+"""Runs (samples x controllers) a campaign plans without ``--yes`` (about a day of one core)."""
+MAX_RUNS = 1_000_000
+"""Runs a campaign may plan at all (its samples.csv stays under about 200 MB)."""
 
 _KEY = re.compile(r"^([A-Za-z_]\w*)\.([A-Za-z_]\w*)(?:\[(\d+)\])?$")
 _PATCH_KEY = re.compile(r"^ground\.patches\[(\d+)\]\.([A-Za-z_]\w*)$")
@@ -117,14 +121,18 @@ def parse_vary(items: Mapping[str, str]) -> tuple[VariedKey, ...]:
 
 
 def parse_vary_items(items: Sequence[str]) -> dict[str, str]:
-    """``['KEY=DIST', ...]`` (the command line) to ``{KEY: DIST}``, later ones win."""
+    """``['KEY=DIST', ...]`` (the command line) to ``{KEY: DIST}``; a key given twice is
+    bad input (which of the two was meant cannot be told)."""
     out: dict[str, str] = {}
     for item in items:
         if "=" not in item:
             raise CampaignError(f"--vary {item!r}: expected KEY=DIST, e.g. "
                                 "robot.mass=uniform(45,65)")
         key, dist = item.split("=", 1)
-        out[parse_key(key)] = dist.strip()
+        name = parse_key(key)
+        if name in out:
+            raise CampaignError(f"--vary {name} is given twice")
+        out[name] = dist.strip()
     return out
 
 
@@ -206,6 +214,17 @@ class Campaign:
         return " ".join(parts + ["--out DIR"])
 
     # ------------------------------------------------------------- checks
+    def check_size(self, confirmed: bool = False) -> None:
+        """Refuse a campaign above MAX_RUNS, or above CONFIRM_RUNS without ``--yes``."""
+        runs = self.samples * len(self.controllers)
+        what = f"--samples {self.samples} x {len(self.controllers)} controllers = {runs} runs"
+        if runs > MAX_RUNS:
+            raise CampaignError(f"{what}: above the bound of {MAX_RUNS} runs a campaign may "
+                                "plan (docs/RELIABILITY.md)")
+        if runs > CONFIRM_RUNS and not confirmed:
+            raise CampaignError(f"{what}: more than {CONFIRM_RUNS} runs; give --yes to plan "
+                                "them (docs/RELIABILITY.md)")
+
     def validate(self) -> None:
         """Reject the campaign (CampaignError, one line) before anything runs."""
         if self.samples < 1:

@@ -308,6 +308,8 @@ def parse_option(text: str) -> FaultSpec:
         if not eq or not key.strip():
             raise FaultError(f"{where}: expected key=value, got {item!r}")
         key = key.strip()
+        if key in raw:
+            raise FaultError(f"{where}: {key} is given twice")
         if key in ("node", "direction", "name", "surface", "data"):
             raw[key] = value.strip()
         elif key == "ids":
