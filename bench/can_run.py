@@ -217,6 +217,15 @@ def make_port(bus: Any, codec: dbc.Codec, settings: BusSettings, mode: str, Ts: 
                    bitrate=settings.bitrate or database_bitrate(codec.db))
 
 
+def _trace_closer(trace: TraceWriter) -> Callable[..., bool]:
+    """An ExitStack exit callback: the trace takes its name only when no exception ends
+    the block (a failed run never replaces an earlier complete trace)."""
+    def close(exc_type: Any, exc: Any, tb: Any) -> bool:
+        trace.close(commit=exc_type is None)
+        return False
+    return close
+
+
 Setup = Callable[[RobotNode, ControllerNode], None]
 """Called with the emulated robot's node and the controller node before they start
 (tests; a fault layer can wrap their ports here)."""
@@ -330,10 +339,10 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
             buses.append(bus)
         trace = open_trace(trace_path, trace_channel, mode)
         if trace is not None:
-            stack.callback(trace.close)
+            stack.push(_trace_closer(trace))
         robot_trace = open_trace(robot_trace_path, trace_channel, mode)
         if robot_trace is not None:
-            stack.callback(robot_trace.close)
+            stack.push(_trace_closer(robot_trace))
         try:
             outcome, stats = asyncio.run(_run_pair(
                 scenario, letter, settings, mode, (buses[0], buses[1]), trace, robot_trace,
@@ -346,14 +355,15 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
             outcome.reason = "interrupted (Ctrl-C or SIGTERM); drives stopped safely"
             stats = (port_summary(box["port"], node.sync_index * scenario.control.Ts)
                      if node is not None else {})
-    merged = merge_truth(plant_log, control_log)
-    arrays = merged.column_views()
-    metrics = quality_indexes(arrays) if len(merged) > 1 else {}
-    if metrics:
-        metrics["estimator"] = {"kind": type(estimator or IdealEstimator()).__name__,
-                                **estimator_metrics(arrays, scenario.robot.geometry.wheel_y)}
-        metrics["bus"] = bus_metrics(control_log)
-    metrics["timing"] = timing_summary(outcome, scenario.control.Ts)
+        # inside the traces' block: a failure here leaves them partial, an earlier one whole
+        merged = merge_truth(plant_log, control_log)
+        arrays = merged.column_views()
+        metrics = quality_indexes(arrays) if len(merged) > 1 else {}
+        if metrics:
+            metrics["estimator"] = {"kind": type(estimator or IdealEstimator()).__name__,
+                                    **estimator_metrics(arrays, scenario.robot.geometry.wheel_y)}
+            metrics["bus"] = bus_metrics(control_log)
+        metrics["timing"] = timing_summary(outcome, scenario.control.Ts)
     return BusRun(controller=letter, outcome=outcome, metrics=metrics, timeseries=merged,
                   control_log=control_log, wall_time=time.perf_counter() - wall0,
                   trace_path=Path(trace_path) if trace_path else None,

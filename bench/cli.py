@@ -551,8 +551,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
                                     on_ready=ready,
                                     setup=faults.setup_robot if faults else None))
     finally:
-        if trace is not None:
-            trace.close()
+        if trace is not None:  # a failure never replaces an earlier complete trace
+            trace.close(commit=sys.exc_info()[0] is None)
         bus.shutdown()
     print("emulated robot stopped" + (f"; wrote {args.trace}" if trace else ""),
           file=sys.stderr)
@@ -605,8 +605,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
         outcome.exit_code = 130
         outcome.reason = "interrupted (Ctrl-C or SIGTERM); drives stopped safely"
     finally:
-        if trace is not None:
-            trace.close()
+        if trace is not None:  # a failure never replaces an earlier complete trace
+            trace.close(commit=sys.exc_info()[0] is None)
         bus.shutdown()
     Ts = sc.control.Ts
     node = box.get("node")

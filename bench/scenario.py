@@ -457,6 +457,8 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
     if "seed" not in raw:
         raise ScenarioError("missing key seed")
     seed = int(_number("seed", raw["seed"], integer=True))
+    if seed < 0:  # numpy's generators take seeds >= 0
+        raise ScenarioError(f"seed must be an integer >= 0, got {seed}")
     parts = {}
     for name, cls in SECTIONS.items():
         if name not in raw:

@@ -318,15 +318,22 @@ class TraceWriter:
         if fh is not None and not fh.closed and self.format != ".blf":
             fh.flush()
 
-    def close(self) -> None:
-        """Complete the file (flush, fsync, close, a staged one renamed); safe to call twice."""
+    def close(self, commit: bool = True) -> None:
+        """Complete the file (flush, fsync, close, a staged one renamed); safe to call twice.
+
+        ``commit`` False (the run failed): a staged trace is completed under its partial
+        name and never renamed, so an earlier complete trace under ``path`` stays.
+        """
         if self._closed:
             return
         self._closed = True
+        completed = False
         try:
             self._complete()
+            completed = True
         finally:
-            if self.writing != self.path and self.writing.exists():
+            if (commit and completed and self.writing != self.path
+                    and self.writing.exists()):
                 os.replace(self.writing, self.path)
 
     def _complete(self) -> None:
@@ -345,5 +352,5 @@ class TraceWriter:
     def __enter__(self) -> TraceWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        self.close(commit=exc_type is None)

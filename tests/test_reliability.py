@@ -5,9 +5,26 @@ The bounds and what each command does on a signal are listed in docs/RELIABILITY
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 
 from bench.cli import main
+from bench.faults.matrix import MATRIX_MOTION
+
+SHORT = [a for kv in MATRIX_MOTION for a in ("--set", kv)]
+"""A 0.8 s manoeuvre."""
+CLI = [sys.executable, "-m", "bench.cli"]
+EARLIER = {"metrics.json": '{"earlier": true}\n', "timeseries.csv": "t\n0\n",
+           "trace.log": "(1700000000.000000) can0 080#01\n"}
+
+
+def _earlier_run(out: Path) -> dict[str, bytes]:
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in EARLIER.items():
+        (out / name).write_text(text)
+    return {p.name: p.read_bytes() for p in out.iterdir()}
 
 
 def _refused(capsys, argv: list[str], *needles: str) -> str:
@@ -59,6 +76,37 @@ def test_a_sweep_of_an_unknown_key_names_param_not_set(tmp_path, capsys) -> None
                             "--set", "robot.nope=1", "--out", str(tmp_path / "s")],
                    "--set 'robot.nope=1'")
     assert not (tmp_path / "s").exists()
+
+
+# ------------------------------------------------------------------ earlier traces
+def test_a_negative_seed_is_bad_input_and_leaves_the_earlier_run_whole(tmp_path,
+                                                                        capsys) -> None:
+    out = tmp_path / "run"
+    before = _earlier_run(out)
+    _refused(capsys, ["run", "--controller", "A", "--interface", "skidbench", "--set",
+                      "seed=-1", "--out", str(out)], "seed must be an integer >= 0")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_a_failure_after_the_trace_is_opened_never_replaces_the_earlier_trace(
+        tmp_path, monkeypatch, capsys) -> None:
+    """An internal error once the run's trace is open: exit 1, the earlier trace.log and
+    metrics.json as they were, the failed run's trace beside them under its partial name."""
+    import bench.can_run as can_run
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom after the run")
+
+    monkeypatch.setattr(can_run, "merge_truth", broken)
+    out = tmp_path / "run"
+    before = _earlier_run(out)
+    assert main(["run", "--controller", "A", "--interface", "skidbench", "--estimator",
+                 "ideal", "--quiet", *SHORT, "--out", str(out)]) == 1
+    assert "boom after the run" in capsys.readouterr().err
+    after = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {k: after[k] for k in before} == before
+    assert set(after) == set(before) | {"trace.partial.log"}
+    assert after["trace.partial.log"].count(b"\n") > 100  # the failed run's own, complete
 
 
 if __name__ == "__main__":  # pragma: no cover
