@@ -241,7 +241,8 @@ async def _run_pair(scenario: Scenario, letter: str, settings: BusSettings, mode
                     setup: Setup | None) -> tuple[Outcome, dict[str, Any]]:
     simulated = mode == "lockstep"
     Ts = scenario.control.Ts
-    install_stop_signals(asyncio.current_task())  # type: ignore[arg-type]
+    if not simulated:  # lockstep: the signals set a flag each cycle checks (LockstepStop)
+        install_stop_signals(asyncio.current_task())  # type: ignore[arg-type]
     ctrl_bus, robot_bus = buses
     clock = None
     if not simulated:
@@ -327,11 +328,16 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (choose lockstep or realtime)")
     settings = bus_settings(interface, channel, bitrate)
+    stop = LockstepStop()
+    if mode == "lockstep":  # the loop seldom yields: a signal is seen between cycles
+        progress = stop.checking(progress)
     wall0 = time.perf_counter()
     plant_log = Recorder(["sync", *PLANT_COLUMNS])
     control_log = Recorder(CONTROL_LOG_COLUMNS)
     box: dict[str, Any] = {}
     with contextlib.ExitStack() as stack:
+        if mode == "lockstep":
+            stack.enter_context(stop.installed())
         buses = []
         for _ in range(2):
             bus = open_bus(settings)
@@ -394,6 +400,57 @@ def port_summary(port: CanPort, duration: float) -> dict[str, Any]:
             "bus_load": st.bits / duration / port.bitrate if duration > 0 else math.nan,
             "frames": dict(sorted(st.by_name.items())),
             "short_frames": {f"0x{fid:03X}": n for fid, n in sorted(st.short.items())}}
+
+
+class LockstepStop:
+    """SIGINT and SIGTERM in a lockstep run: a flag the controller checks every cycle.
+
+    A lockstep run's event loop seldom yields (the robot answers inline), so neither
+    asyncio's Ctrl-C handling nor a loop signal handler would act before the run's end.
+    The handler only records the signal; the next control cycle ends the run with
+    exit code 130 through the controller's safe stop (drives to 0 V), and the trace and
+    metrics are written as for any stopped run. A second signal acts at once
+    (KeyboardInterrupt), for a run stuck outside the control cycles.
+    """
+
+    REASON = "interrupted ({}); drives stopped safely"
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    @contextlib.contextmanager
+    def installed(self) -> Any:
+        """The handlers for the block (main thread only; elsewhere nothing changes)."""
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+        previous = {sig: signal.signal(sig, self._handle)
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield self
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def checking(self, progress: Callable[[int, int], None] | None
+                 ) -> Callable[[int, int], None]:
+        """The per-cycle callback: ends the run once a signal came, then ``progress``."""
+        from controllers.node import StopRun
+
+        def on_cycle(k: int, n: int) -> None:
+            if self.signum is not None:
+                name = signal.Signals(self.signum).name
+                raise StopRun(self.REASON.format("Ctrl-C" if name == "SIGINT" else name), 130)
+            if progress is not None:
+                progress(k, n)
+        return on_cycle
 
 
 def install_stop_signals(task: asyncio.Task) -> None:

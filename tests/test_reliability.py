@@ -5,9 +5,14 @@ The bounds and what each command does on a signal are listed in docs/RELIABILITY
 
 from __future__ import annotations
 
+import json
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
+import can
 import pytest
 
 from bench.cli import main
@@ -76,6 +81,49 @@ def test_a_sweep_of_an_unknown_key_names_param_not_set(tmp_path, capsys) -> None
                             "--set", "robot.nope=1", "--out", str(tmp_path / "s")],
                    "--set 'robot.nope=1'")
     assert not (tmp_path / "s").exists()
+
+
+def _wait_for_lines(path: Path, lines: int, proc: subprocess.Popen, timeout: float = 60.0
+                    ) -> None:
+    """Block until the trace being written at ``path`` has ``lines`` lines (the signal
+    lands in the control phase however slow the start-up is)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, "the run ended before it was signalled"
+        if path.exists() and path.read_bytes().count(b"\n") >= lines:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path.name} did not reach {lines} lines in {timeout:g} s")
+
+
+# ------------------------------------------------------------------ lockstep signals
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_a_lockstep_run_between_cycles(sig, tmp_path) -> None:
+    """A 131 s lockstep manoeuvre (about 4 s of wall time) signalled early: it stops at
+    the next control cycle, not after the manoeuvre: exit 130 well within 3 s, drives at
+    0 V and NMT pre-operational in the trace, trace complete, ``complete: false`` with
+    the time reached."""
+    run = subprocess.Popen(CLI + ["run", "--controller", "B", "--interface", "skidbench",
+                                  "--estimator", "ideal", "--quiet", "--set",
+                                  "motion.settle_time=120", "--out", str(tmp_path)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_lines(tmp_path / "trace.partial.log", 1500, run)
+    signalled = time.monotonic()
+    run.send_signal(sig)
+    out, err = run.communicate(timeout=120)
+    latency = time.monotonic() - signalled
+    assert run.returncode == 130, err
+    assert latency < 3.0, f"{latency:.2f} s from the signal to the exit"
+    assert "stopped safely" in err and "Traceback" not in err
+    assert "partial run: controller B stopped after" in out and "of 131.19 s" in out
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["complete"] is False and m["outcome"]["exit_code"] == 130
+    assert m["reason"].startswith("interrupted")
+    assert 0 < m["T"] < 100  # the time reached, far from the manoeuvre's end
+    msgs = list(can.LogReader(str(tmp_path / "trace.log")))
+    assert len(msgs) == (tmp_path / "trace.log").read_bytes().count(b"\n") > 1500
+    assert any(x.arbitration_id == 0 and bytes(x.data) == b"\x80\x00" for x in msgs[-80:])
+    assert not (tmp_path / "trace.partial.log").exists()
 
 
 # ------------------------------------------------------------------ earlier traces
