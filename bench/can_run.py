@@ -382,19 +382,16 @@ def port_summary(port: CanPort, duration: float) -> dict[str, Any]:
     ``foreign_frames``: frames on the node's own IDs it did not send, per ID;
     ``malformed_frames``: per ID, per reason (unknown ID, undecodable data, extended
     ID, remote frame, error frame, CAN FD frame; datagrams the interface could not
-    read under ``unreadable``).
+    read under ``unreadable``), the MALFORMED_IDS_SHOWN IDs with the most frames and
+    the rest under ``others`` (:func:`malformed_summary`).
     """
     st = port.stats
     codec = port.codec
     foreign = {f"0x{fid:03X}" + (f" {codec.name_of(fid)}" if codec.name_of(fid) else ""): n
                for fid, n in sorted(st.foreign.items())}
-    malformed: dict[str, dict[str, int]] = {}
-    for (fid, reason), n in sorted(st.malformed.items()):
-        key = "unreadable" if fid == UNREADABLE else f"0x{fid:03X}"
-        malformed.setdefault(key, {})[reason] = n
     return {"frames_sent": st.sent, "frames_received": st.received,
             "unknown_frames": st.unknown, "undecodable_frames": st.undecodable,
-            "foreign_frames": foreign, "malformed_frames": malformed,
+            "foreign_frames": foreign, "malformed_frames": malformed_summary(st.malformed),
             "echoes_dropped": st.echoes,
             "bits": st.bits, "bitrate": port.bitrate, "duration_s": duration,
             "bus_load": st.bits / duration / port.bitrate if duration > 0 else math.nan,
@@ -451,6 +448,35 @@ class LockstepStop:
             if progress is not None:
                 progress(k, n)
         return on_cycle
+
+
+MALFORMED_IDS_SHOWN = 32
+"""IDs listed one by one in ``bus_stats.malformed_frames``; the others are summed."""
+
+
+def malformed_summary(counts: dict[tuple[int, str], int]) -> dict[str, dict[str, int]]:
+    """Malformed frames per ID and reason: the MALFORMED_IDS_SHOWN IDs with the most
+    frames (ties: lower ID), ``unreadable`` datagrams, everything else under ``others``
+    (the port's own overflow, OTHER_IDS, included). Every frame is counted once."""
+    per_id: dict[int, dict[str, int]] = {}
+    for (fid, reason), n in counts.items():
+        per_id.setdefault(fid, {})[reason] = n
+    ranked = sorted((fid for fid in per_id if fid >= 0),
+                    key=lambda fid: (-sum(per_id[fid].values()), fid))
+    shown = set(ranked[:MALFORMED_IDS_SHOWN])
+    out: dict[str, dict[str, int]] = {}
+    others: dict[str, int] = {}
+    for fid in sorted(per_id):
+        if fid in shown:
+            out[f"0x{fid:03X}"] = dict(sorted(per_id[fid].items()))
+        elif fid == UNREADABLE:
+            out["unreadable"] = dict(sorted(per_id[fid].items()))
+        else:
+            for reason, n in per_id[fid].items():
+                others[reason] = others.get(reason, 0) + n
+    if others:
+        out["others"] = dict(sorted(others.items()))
+    return out
 
 
 def install_stop_signals(task: asyncio.Task) -> None:

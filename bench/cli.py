@@ -59,26 +59,28 @@ def _with_cli_faults(sc: Scenario, options: list[str]) -> Scenario:
     return dataclasses.replace(sc, faults=(*sc.faults, *specs))
 
 
-def _check_faults(sc: Scenario, codec: Any) -> None:
-    """Every fault's target against the DBC and its parameters, before --out is touched."""
+def _check_faults(sc: Scenario, codec: Any, bitrate: int | None = None) -> None:
+    """Every fault's target against the DBC and its parameters (an injecting fault within
+    what the wire carries at ``bitrate``), before --out is touched."""
     from bench.faults.inject import check_faults
     from bench.faults.spec import FaultError
 
     try:
-        check_faults(sc.faults, sc, codec)
+        check_faults(sc.faults, sc, codec, bitrate)
     except FaultError as exc:
         raise UsageError(str(exc)) from None
 
 
-def _fault_run(sc: Scenario, codec: Any, side: str) -> tuple[Scenario, Any]:
+def _fault_run(sc: Scenario, codec: Any, side: str, bitrate: int | None = None
+               ) -> tuple[Scenario, Any]:
     """(scenario with its GNSS faults, FaultRun or None) for one node alone on the bus."""
     if not sc.faults:
         return sc, None
     from bench.faults.inject import FaultRun, scenario_with_faults
 
-    _check_faults(sc, codec)
+    _check_faults(sc, codec, bitrate)
     sc = scenario_with_faults(sc, sc.faults)
-    fr = FaultRun(sc.faults, sc, codec)
+    fr = FaultRun(sc.faults, sc, codec, bitrate)
     other = fr.sides() - {side}
     if other:
         where = "skidbench plant" if side == "controller" else "skidbench controller"
@@ -430,7 +432,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if bus is None and sc.faults:
         raise UsageError("the scenario's [[faults]] act on a bus run: drop --direct")
     if sc.faults:
-        _check_faults(sc, bus[1])
+        _check_faults(sc, bus[1], bus[0].bitrate)
     trace_name = _check_trace_path(args.trace) if bus and args.trace else None
     out = _out(args.out)
     if bus is not None:
@@ -453,7 +455,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if bus is None and sc.faults:
         raise UsageError("the scenario's [[faults]] act on a bus run: drop --direct")
     if sc.faults:
-        _check_faults(sc, bus[1])
+        _check_faults(sc, bus[1], bus[0].bitrate)
     trace_name = DEFAULT_TRACE
     if args.trace is not None:
         if Path(args.trace).name != args.trace:
@@ -534,8 +536,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
     sc = _scenario(args)
     codec = _codec(args)
-    sc, faults = _fault_run(sc, codec, "robot")
     settings = _alone_on_the_bus(_bus_settings(args), "emulated robot")
+    sc, faults = _fault_run(sc, codec, "robot", settings.bitrate)
     if args.trace is not None:
         _check_trace_path(args.trace)
     bus = open_bus(settings)  # BusError: one line, before any trace file is made
@@ -578,8 +580,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
     sc = _scenario(args, manoeuvre=True)
     letter = _check_controller(args.controller)
     codec = _codec(args)
-    sc, faults = _fault_run(sc, codec, "controller")
     settings = _alone_on_the_bus(_bus_settings(args), "controller")
+    sc, faults = _fault_run(sc, codec, "controller", settings.bitrate)
     if args.reset_world and "BENCH_RESET" not in {m.name for m in codec.db.messages}:
         raise UsageError("--reset-world needs the bench-only frame BENCH_RESET in the DBC "
                          "(the packaged granite.dbc has it)")

@@ -7,9 +7,11 @@
    frame); and a whole lockstep run without and with that fault (the run with a fault
    also ends sooner: the idle hook lets the robot's last 50 ms poll return at once);
 2. ``N`` random frames (11- and 29-bit IDs, DLC 0-8, random data, remote and error
-   frames) injected into the controller's receive path during a run: nothing may
-   crash and every frame must be counted by the controller's port (exit 1 otherwise);
-   the suite's tests/test_faults.py runs the same with 10^5 frames.
+   frames) asked over a run long enough for the wire to carry them, injected into the
+   controller's receive path at the wire's pace until a random frame on one of the
+   controller's own IDs stops it: nothing may crash and every frame must be counted
+   by the controller's port (exit 1 otherwise); tests/test_faults.py runs the same
+   with 5000 frames.
 """
 
 from __future__ import annotations
@@ -74,8 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  a fault that does nothing    {idle * 1e3:8.1f} ms  ({idle / clean:.2f} x)")
 
     n = args.frames
+    # the wire carries about 10^4 random frames a second: a run long enough to hold them
+    long_sc = load_scenario(overrides=[*MATRIX_MOTION[:-1],
+                                       f"motion.settle_time={n / 10_000 + 1:g}"])
     t0 = time.perf_counter()
-    res, fr = run_with_faults(sc, "B", [parse_option(f"random_frames:count={n},start=0.1")],
+    res, fr = run_with_faults(long_sc, "B",
+                              [parse_option(f"random_frames:count={n},start=0.1")],
                               interface="skidbench")
     wall = time.perf_counter() - t0
     fb = fr.buses["controller"]
@@ -84,10 +90,11 @@ def main(argv: list[str] | None = None) -> int:
     foreign = sum(st["foreign_frames"].values())
     decoded = sum(st["frames"].values()) - st["frames_sent"]
     counted = malformed + foreign + decoded
-    ok = (res.outcome.error is None and fb.faults[0].injected == n and not fb._ready
+    injected = fb.faults[0].injected  # a random frame on the controller's own ID stops it
+    ok = (res.outcome.error is None and 0 < injected <= n and not fb._ready
           and st["frames_received"] == fb.delivered == counted)
-    print(f"{n} random frames into the controller's receive path: {wall:.1f} s wall "
-          f"({wall / n * 1e6:.1f} us a frame, generation included)")
+    print(f"{injected} of {n} random frames (spread over the run at the wire's pace) into "
+          f"the controller's receive path before it stopped: {wall:.1f} s wall")
     print(f"  injected {fb.faults[0].injected}, handed to the port {fb.delivered}, counted "
           f"{counted} (malformed {malformed}, foreign {foreign}, decoded {decoded})")
     print(f"  outcome: {res.outcome.reason}")

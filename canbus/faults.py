@@ -16,7 +16,7 @@ set of IDs:
   node's receive path at ``frame_rate`` per second;
 - ``random_frames``: ``count`` random frames (11- and 29-bit IDs, DLC 0-8,
   random data, remote and error frames) injected into the receive path, spread
-  over the window;
+  over the window (an open window: up to ``spread_end``, the run's planned end);
 - ``silent``: every matching frame the node sends is lost;
 - ``bus_off``: python-can's semantics for a controller in bus-off: ``send``
   raises :class:`can.CanOperationError` and nothing is received (on a set of
@@ -27,6 +27,11 @@ Time: ``clock`` (simulated SYNC-cycle time in lockstep, wall time in real
 time). In lockstep, a held frame comes out in the first cycle at or after its
 due time. Every fault counts the frames it affected and the frames it created,
 and remembers when it first and last acted (:meth:`FrameFault.record`).
+
+An injecting fault can ask no more than the wire carries (:func:`check_capacity`):
+frames of ``55 + 10·DLC`` bits (worst-case stuffing, :mod:`canbus.busload`) back
+to back at the bus's bit rate. So a run's injected frames per control cycle are
+bounded, and with them the memory a flood takes.
 
 With no fault configured there is no wrapper at all: the port talks to the bus
 directly (zero cost on the hot path).
@@ -46,7 +51,10 @@ import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
-__all__ = ["FRAME_KINDS", "FaultBus", "FrameFault", "channel_idle_check", "random_messages"]
+from canbus.busload import frame_bits
+
+__all__ = ["FRAME_KINDS", "FaultBus", "FrameFault", "channel_idle_check", "check_capacity",
+           "frame_capacity", "random_messages"]
 
 FRAME_KINDS = ("loss", "delay", "duplicate", "reorder", "corrupt", "babble", "random_frames",
                "silent", "bus_off")
@@ -54,6 +62,33 @@ FRAME_KINDS = ("loss", "delay", "duplicate", "reorder", "corrupt", "babble", "ra
 CAN_ERR_BUSOFF = 0x040
 """The error class SocketCAN reports a bus-off with (linux/can/error.h), as the error frame's ID."""
 _INJECTING = ("babble", "random_frames")
+RANDOM_FRAME_DLC = 4
+"""The mean DLC of random frames (uniform in 0..8): their capacity is that of DLC-4 frames."""
+
+
+def frame_capacity(bitrate: float, dlc: int) -> float:
+    """Frames per second the wire carries back to back: bit rate / (55 + 10·DLC) bits."""
+    return bitrate / frame_bits(dlc)
+
+
+def check_capacity(kind: str, bitrate: float, *, frame_rate: float = 0.0, dlc: int = 8,
+                   count: int = 0, window: float = math.inf) -> None:
+    """ValueError (one line, the capacity in it) when an injecting fault asks more frames
+    than the wire carries: ``babble`` above the capacity for its frame's DLC,
+    ``random_frames`` a ``count`` above the capacity for DLC-4 frames over ``window`` s."""
+    if kind == "babble":
+        cap = frame_capacity(bitrate, dlc)
+        if frame_rate > cap:
+            raise ValueError(f"frame_rate {frame_rate:g} frames/s is more than the wire carries: "
+                             f"at most {cap:.0f} frames/s of {dlc}-byte frames at {bitrate:.0f} "
+                             f"bit/s ({frame_bits(dlc)} bits a frame, worst-case stuffing)")
+    elif kind == "random_frames" and window > 0 and math.isfinite(window):
+        cap = frame_capacity(bitrate, RANDOM_FRAME_DLC)
+        if count > cap * window:
+            raise ValueError(f"count {count} in {window:g} s is more than the wire carries: at "
+                             f"most {int(cap * window)} frames ({cap:.0f} frames/s of "
+                             f"{frame_bits(RANDOM_FRAME_DLC)} bits, the mean random frame, at "
+                             f"{bitrate:.0f} bit/s); lengthen the window or lower count")
 
 
 @dataclass
@@ -76,6 +111,7 @@ class FrameFault:
     frame_rate: float = 4000.0
     data: bytes = b"\xff" * 8
     count: int = 0
+    spread_end: float = math.inf  # random_frames with an open window: spread up to here
     seed: int = 0
     label: str = ""
     affected: int = 0  # frames dropped, held, changed or blocked
@@ -274,9 +310,10 @@ class FaultBus:
         if f.kind == "babble":
             span = min(now, f.end) - f.start
             return int(span * f.frame_rate) + 1 - f.injected if now < f.end or f.injected else 0
-        if math.isinf(f.end) or f.end <= f.start:
+        end = f.end if math.isfinite(f.end) else f.spread_end
+        if math.isinf(end) or end <= f.start:
             return f.count - f.injected
-        share = min(1.0, (now - f.start) / (f.end - f.start))
+        share = min(1.0, (now - f.start) / (end - f.start))
         return max(min(f.count, math.ceil(share * f.count)) - f.injected, 0)
 
     def _flood(self, now: float) -> None:

@@ -63,6 +63,12 @@ LEDGER_SIZE = 4096
 """Sent frames remembered for echo matching (echoing interfaces); older ones are forgotten."""
 UNREADABLE = -1
 """The ID under which datagrams the interface could not read at all are counted."""
+OTHER_IDS = -2
+"""The ID under which malformed frames are counted once MALFORMED_KEYS (ID, reason) pairs
+are held: a flood of random 29-bit IDs keeps the port's memory flat."""
+MALFORMED_KEYS = 1024
+"""(ID, reason) pairs of malformed frames counted one by one; later new pairs go to
+OTHER_IDS (every frame still counted)."""
 
 _log = logging.getLogger(__name__)
 
@@ -467,7 +473,15 @@ class CanPort:
 
     def _count_unreadable(self, exc: can.CanError) -> None:
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        self._malformed[(UNREADABLE, f"unreadable: {reason}")] += 1
+        self._count_malformed(UNREADABLE, f"unreadable: {reason}")
+
+    def _count_malformed(self, fid: int, reason: str) -> None:
+        """One malformed frame, per (ID, reason) up to MALFORMED_KEYS pairs, then OTHER_IDS."""
+        key = (fid, reason)
+        counts = self._malformed
+        if key not in counts and len(counts) >= MALFORMED_KEYS:
+            key = (OTHER_IDS, reason)
+        counts[key] += 1
 
     def _readable(self) -> None:
         while True:
@@ -500,7 +514,7 @@ class CanPort:
         """Count and trace a frame that is not a classic 11-bit data frame."""
         reason = frame_problem(msg) or "not a classic data frame"
         self._odd_frames += 1
-        self._malformed[(msg.arbitration_id, reason)] += 1
+        self._count_malformed(msg.arbitration_id, reason)
         ts = self._stamp(msg, frame_bits(min(len(msg.data), 8)) / self.bitrate)
         if self._trace is not None:
             with self._lock:
@@ -556,7 +570,7 @@ class CanPort:
                 write(ts, fid, data, True)
         if decode is None:
             self._unknown += 1
-            self._malformed[(fid, "unknown ID")] += 1
+            self._count_malformed(fid, "unknown ID")
             return None
         try:
             signals = decode(data)
@@ -587,9 +601,9 @@ class CanPort:
         self._undecodable += 1
         need = self.codec.dlc(name)
         if len(data) >= need:
-            self._malformed[(fid, "undecodable data")] += 1
+            self._count_malformed(fid, "undecodable data")
             return
-        self._malformed[(fid, "short data")] += 1
+        self._count_malformed(fid, "short data")
         if not self._short:
             _log.warning("frame 0x%03X (%s) has %d data bytes, the DBC's message needs %d: "
                          "dropped; short frames are counted per ID in the run's bus "

@@ -96,6 +96,83 @@ def _wait_for_lines(path: Path, lines: int, proc: subprocess.Popen, timeout: flo
     raise AssertionError(f"{path.name} did not reach {lines} lines in {timeout:g} s")
 
 
+# ------------------------------------------------------------------ frame floods
+@pytest.mark.parametrize("fault, capacity", [
+    ("babble:frame_rate=1e12", "at most 7407 frames/s of 8-byte frames at 1000000 bit/s"),
+    ("babble:frame_rate=7500", "at most 7407 frames/s"),
+    ("babble:frame_rate=20000,data=", "at most 18182 frames/s of 0-byte frames"),
+    ("random_frames:count=100000000", "at most 8421 frames"),
+    ("random_frames:count=1000000,start=0.1,end=0.3", "at most 2105 frames"),
+])
+def test_a_flood_beyond_what_the_wire_carries_is_refused(fault, capacity, tmp_path,
+                                                          capsys) -> None:
+    """Frame capacity: bit rate / (55 + 10 DLC) bits a frame (worst-case stuffing)."""
+    out = tmp_path / "run"
+    _refused(capsys, ["run", "--controller", "A", "--interface", "skidbench", *SHORT,
+                      "--fault", fault, "--out", str(out)], "more than the wire carries",
+             capacity)
+    assert not out.exists()
+
+
+def test_the_capacity_is_the_bus_bit_rate(tmp_path, capsys) -> None:
+    _refused(capsys, ["run", "--controller", "A", "--interface", "skidbench", "--bitrate",
+                      "125000", *SHORT, "--fault", "babble", "--out", str(tmp_path / "r")],
+             "at most 926 frames/s of 8-byte frames at 125000 bit/s")
+    assert main(["run", "--controller", "A", "--interface", "skidbench", "--estimator",
+                 "ideal", "--quiet", *SHORT, "--fault", "babble:frame_rate=7400",
+                 "--out", str(tmp_path / "ok")]) == 0  # just within 7407 frames/s
+
+
+def _flooded_port(n: int):
+    """A controller's port after ``n`` random frames (11/29-bit IDs, remote, error)."""
+    import tracemalloc
+
+    import numpy as np
+
+    import dbc
+    from canbus.faults import random_messages
+    from canbus.port import CanPort
+
+    bus = can.Bus(interface="virtual", channel=f"i19-flood-{n}")
+    port = CanPort(bus, dbc.default_codec(), simulated=True, cycle_period=0.005)
+    rng = np.random.default_rng(7)
+    tracemalloc.start()
+    try:
+        for _ in range(n // 500):
+            for msg in random_messages(rng, 500):
+                port._decode(msg)
+        held = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+        bus.shutdown()
+    return port, held
+
+
+def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
+    """10x the random frames: the per-ID statistics, their metrics.json entry and the
+    memory the port holds stay bounded (top IDs plus others), every frame still counted."""
+    from bench.can_run import MALFORMED_IDS_SHOWN, port_summary
+    from canbus.port import MALFORMED_KEYS
+
+    small, held_small = _flooded_port(5_000)
+    big, held_big = _flooded_port(50_000)
+    for port in (small, big):
+        assert MALFORMED_KEYS <= len(port._malformed) <= MALFORMED_KEYS + 8  # + 'others'
+    sizes = []
+    for port, n in ((small, 5_000), (big, 50_000)):
+        summary = port_summary(port, 1.0)
+        shown = summary["malformed_frames"]
+        assert len(shown) <= MALFORMED_IDS_SHOWN + 2 and "others" in shown
+        counted = (sum(sum(v.values()) for v in shown.values())
+                   + sum(summary["foreign_frames"].values())
+                   + sum(summary["frames"].values()))
+        assert counted == summary["frames_received"] == n  # each frame once
+        sizes.append(len(json.dumps(shown)))
+        assert len(json.dumps(summary)) < 10_000  # the other entries: per DBC message
+    assert sizes[1] < 1.2 * sizes[0], sizes
+    assert held_big < 1.2 * held_small, (held_small, held_big)
+
+
 # ------------------------------------------------------------------ lockstep signals
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_stops_a_lockstep_run_between_cycles(sig, tmp_path) -> None:

@@ -33,7 +33,7 @@ import dbc
 from bench.faults.spec import FaultSpec
 from bench.scenario import Scenario
 from bench.terrain import GroundPatch
-from canbus.faults import FaultBus, FrameFault, channel_idle_check
+from canbus.faults import FaultBus, FrameFault, channel_idle_check, check_capacity
 from firmware_model.thermal import ThermalParams, WindingTemperature
 
 DEVICE_NODES = {"drive1": "DRIVE1", "drive2": "DRIVE2", "drive3": "DRIVE3", "drive4": "DRIVE4",
@@ -285,26 +285,45 @@ def _patch(spec: FaultSpec) -> GroundPatch:
 
 
 def check_faults(specs: Sequence[FaultSpec], scenario: Scenario,
-                 codec: dbc.Codec | None = None) -> None:
-    """Resolve every fault's target and parameters now (FaultError naming the fault)."""
+                 codec: dbc.Codec | None = None, bitrate: int | None = None) -> None:
+    """Resolve every fault's target and parameters now (FaultError naming the fault);
+    an injecting fault within what the wire carries at ``bitrate`` (default the DBC's)."""
     from bench.faults.spec import FaultError
     from bench.scenario import ScenarioError
 
     for i, spec in enumerate(specs):
         try:
-            FaultRun([spec], scenario, codec)
+            FaultRun([spec], scenario, codec, bitrate)
         except (ValueError, ScenarioError) as exc:
             raise FaultError(f"fault {i} ({spec.label}): {exc}") from None
+
+
+def _planned_end(scenario: Scenario) -> float:
+    """When the scenario's run ends (s): its manoeuvre and settle time, whole periods."""
+    from bench.simulate import run_steps
+    from controllers.trajectory import desired_trajectory
+
+    Ts = scenario.control.Ts
+    try:
+        return run_steps(desired_trajectory(scenario.motion.spec), Ts) * Ts
+    except ValueError:  # no feasible manoeuvre (a node alone on the bus): no known end
+        return math.inf
 
 
 class FaultRun:
     """Every configured fault of one run, installed through ``run_on_bus(setup=...)``."""
 
     def __init__(self, specs: Sequence[FaultSpec], scenario: Scenario,
-                 codec: dbc.Codec | None = None) -> None:
+                 codec: dbc.Codec | None = None, bitrate: int | None = None) -> None:
+        """``bitrate``: the bus's (default the DBC's); ValueError for an injecting fault
+        that asks more frames than the wire carries (:func:`canbus.faults.check_capacity`)."""
+        from canbus.busload import database_bitrate
+
         self.specs = tuple(specs)
         self.codec = codec or dbc.default_codec()
         self.Ts = scenario.control.Ts
+        self.bitrate = bitrate or database_bitrate(self.codec.db)
+        run_end = _planned_end(scenario)
         self.frame: dict[str, list[FrameFault]] = {"controller": [], "robot": []}
         robot_specs = []
         self._where: list[FrameFault | int | None] = []  # per spec: its fault, or robot index
@@ -312,6 +331,11 @@ class FaultRun:
             if spec.family == "frame":
                 side, direction, ids = frame_target(spec, self.codec)
                 fault = _frame_fault(spec, direction, ids, scenario.seed + i)
+                if fault.kind == "random_frames" and math.isinf(fault.end):
+                    fault.spread_end = run_end
+                window = min(fault.end, run_end) - fault.start
+                check_capacity(fault.kind, self.bitrate, frame_rate=fault.frame_rate,
+                               dlc=len(fault.data), count=fault.count, window=window)
                 self.frame[side].append(fault)
                 self._where.append(fault)
             elif spec.family == "robot":

@@ -48,7 +48,7 @@ STANDARD_FAULTS: tuple[tuple[str, str], ...] = (
     ("corrupt_bits", f"corrupt:rate=0.05,bits=1,start=0.1,ids={TPDOS}"),
     ("wrong_dlc", "corrupt:dlc=2,start=0.1,ids=IMU_ACCEL"),
     ("babble", "babble:id=0x001,frame_rate=4000,start=0.1"),
-    ("random_frames", "random_frames:count=20000,start=0.1,end=0.3"),
+    ("random_frames", "random_frames:count=2000,start=0.1,end=0.3"),
     ("node_silent", "silent:node=robot,start=0.2"),
     ("drive_silent", "silent:node=drive1,start=0.2"),
     ("bus_off", "bus_off:node=robot,start=0.2"),

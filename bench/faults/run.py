@@ -26,7 +26,9 @@ def run_with_faults(scenario: Any, letter: str, specs: Sequence[FaultSpec] | Non
     from bench.faults.inject import FaultRun, scenario_with_faults
 
     scenario = scenario_with_faults(scenario, specs)
-    fr = FaultRun(specs, scenario, kwargs.get("codec"))
+    settings = kwargs.get("interface")
+    fr = FaultRun(specs, scenario, kwargs.get("codec"),
+                  kwargs.get("bitrate") or getattr(settings, "bitrate", None))
     outer = kwargs.pop("setup", None)
 
     def setup(robot_node: Any, node: Any) -> None:
