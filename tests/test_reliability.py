@@ -203,6 +203,81 @@ def test_a_signal_stops_a_lockstep_run_between_cycles(sig, tmp_path) -> None:
     assert not (tmp_path / "trace.partial.log").exists()
 
 
+# ------------------------------------------------------------------ workers
+def _process_tree(pid: int) -> list[int]:
+    """Every descendant process of ``pid`` (from /proc)."""
+    found: list[int] = []
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except FileNotFoundError:
+        return found
+    for task in tasks:
+        try:
+            children = (task / "children").read_text().split()
+        except OSError:
+            continue
+        for child in map(int, children):
+            found += [child, *_process_tree(child)]
+    return found
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"
+
+
+def _signal_with_workers(argv: list[str], out: Path, sig: int, ready) -> tuple[str, list[int]]:
+    """Start a command with workers, signal it once ``ready()``, return its stderr and
+    the worker processes it had; it must exit 130 within 30 s and leave none running."""
+    run = subprocess.Popen(CLI + [*argv, "--out", str(out)], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not ready():
+        assert run.poll() is None, run.communicate()
+        assert time.monotonic() < deadline, "no run finished in 120 s"
+        time.sleep(0.1)
+    workers = _process_tree(run.pid)
+    run.send_signal(sig)
+    _, err = run.communicate(timeout=30)
+    assert run.returncode == 130, err
+    time.sleep(0.3)
+    assert workers and not [p for p in workers if _running(p)], workers
+    assert "Traceback" not in err
+    return err, workers
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_to_the_fault_matrix_stops_its_workers_and_keeps_what_finished(
+        sig, tmp_path) -> None:
+    out = tmp_path / "m"
+    err, _ = _signal_with_workers(
+        ["faults", "--controllers", "ABCD", "--faults", "node_silent,babble", "--workers",
+         "2", "--quiet"], out, sig, lambda: any(out.glob("runs/*/trace.log")))
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert len(lines) == 1 and "interrupted" in lines[0] and "of 12 runs" in lines[0], err
+    rows = (out / "faults.csv").read_text().splitlines()
+    assert rows[0].startswith("fault,controller,outcome") and 1 < len(rows) < 13
+    done = int(lines[0].split("interrupted: ")[1].split()[0])
+    assert len(rows) - 1 == done
+    assert not (out / "report.md").exists()
+
+
+def test_sigterm_to_a_campaign_stops_its_dask_workers(tmp_path) -> None:
+    out = tmp_path / "mc"
+    short = [a for kv in MATRIX_MOTION for a in ("--set", kv)]
+
+    def ready() -> bool:
+        samples = out / "samples.csv"
+        return samples.exists() and samples.read_text().count("\n") >= 2
+
+    err, _ = _signal_with_workers(["montecarlo", "--samples", "40", "--workers", "2",
+                                   "--quiet", *short], out, signal.SIGTERM, ready)
+    assert "interrupted" in err and "resume with" in err
+
+
 # ------------------------------------------------------------------ earlier traces
 def test_a_negative_seed_is_bad_input_and_leaves_the_earlier_run_whole(tmp_path,
                                                                         capsys) -> None:

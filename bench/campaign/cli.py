@@ -136,8 +136,8 @@ def _engine(args: argparse.Namespace):
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM ends a campaign like Ctrl-C: finished runs stay, exit 130."""
+def sigterm_as_interrupt():
+    """SIGTERM ends a campaign (a matrix, a sweep) like Ctrl-C: finished runs stay, exit 130."""
     def handler(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
 
@@ -184,7 +184,7 @@ def cmd_montecarlo(args: argparse.Namespace, after_sample=None) -> int:
               + f"; {engine.description}", file=sys.stderr)
     progress = Progress(total, done, quiet=args.quiet)
     try:
-        with _sigterm_as_interrupt():
+        with sigterm_as_interrupt():
             outcome = run_campaign(campaign, store, engine, progress, after_sample)
     except KeyboardInterrupt:
         written = len(store.read())

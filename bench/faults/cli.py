@@ -3,10 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
+from bench.campaign.cli import sigterm_as_interrupt as _sigterm_as_interrupt
 from bench.campaign.progress import Progress
-from bench.faults.matrix import STANDARD_FAULTS, default_workers, fault_names, run_matrix
+from bench.faults.matrix import (
+    STANDARD_FAULTS,
+    MatrixInterrupted,
+    default_workers,
+    fault_names,
+    format_csv,
+    run_matrix,
+)
+from bench.outputs import write_text
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,7 +58,16 @@ def cmd_faults(args: argparse.Namespace) -> int:
     def progress(done: int, total: int) -> None:
         bar.update(done - bar.done)
 
-    rows = run_matrix(letters, faults, out, workers, progress)
+    try:
+        with _sigterm_as_interrupt():
+            rows = run_matrix(letters, faults, out, workers, progress)
+    except MatrixInterrupted as stop:  # the workers are stopped; what finished is kept
+        bar.close()
+        write_text(out / "faults.csv", format_csv(stop.rows))
+        stopped = "; workers stopped" if workers > 1 else ""
+        print(f"skidbench: interrupted: {len(stop.rows)} of {stop.planned} runs finished, "
+              f"in {out / 'faults.csv'} (no report){stopped}", file=sys.stderr)
+        return 130
     bar.close()
     problems = write_fault_report(out, rows)
     counts = {k: sum(r["outcome"] == k for r in rows) for k in ("completed", "safe_stop",

@@ -22,11 +22,13 @@ every frame the controller's port sent and received.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import csv
 import io
 import logging
 import math
 import os
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -85,7 +87,8 @@ def _trace_lines(path: Path) -> int:
 
 
 def run_cell(fault: str, letter: str, out: str | None) -> dict[str, Any]:
-    """One fault against one controller; a row of faults.csv (never raises)."""
+    """One fault against one controller; a row of faults.csv (never raises, but
+    KeyboardInterrupt when a signal stopped the run)."""
     from bench.estimator_choice import make_estimator
     from bench.faults.run import run_with_faults
     from bench.scenario import load_scenario
@@ -111,6 +114,8 @@ def run_cell(fault: str, letter: str, out: str | None) -> dict[str, Any]:
         row["reason"] = f"{type(exc).__name__}: {exc}"
         return row
     o = res.outcome
+    if o.exit_code == 130:  # stopped by a signal: no row, the matrix stops
+        raise KeyboardInterrupt
     row["reason"] = o.reason
     row["e_p_max"] = res.metrics.get("e_p_max", math.nan)
     row["E"] = res.metrics.get("E", math.nan)
@@ -147,12 +152,17 @@ def run_matrix(controllers: str = "ABCD", faults: Sequence[str] | None = None,
     target = None if out is None else str(out)
     rows: dict[tuple[str, str], dict[str, Any]] = {}
     if workers <= 1:
-        for i, (f, c) in enumerate(cells):
-            rows[(f, c)] = run_cell(f, c, target)
-            if progress is not None:
-                progress(i + 1, len(cells))
+        try:
+            for i, (f, c) in enumerate(cells):
+                rows[(f, c)] = run_cell(f, c, target)
+                if progress is not None:
+                    progress(i + 1, len(cells))
+        except KeyboardInterrupt:
+            raise MatrixInterrupted([rows[cell] for cell in cells if cell in rows],
+                                    len(cells)) from None
     else:
-        with concurrent.futures.ProcessPoolExecutor(workers) as pool:
+        pool = concurrent.futures.ProcessPoolExecutor(workers, initializer=_worker_signals)
+        try:
             futures = {pool.submit(run_cell, f, c, target): (f, c) for f, c in cells}
             for i, fut in enumerate(concurrent.futures.as_completed(futures)):
                 f, c = futures[fut]
@@ -163,7 +173,45 @@ def run_matrix(controllers: str = "ABCD", faults: Sequence[str] | None = None,
                                     "reason": f"{type(exc).__name__}: {exc}"}
                 if progress is not None:
                     progress(i + 1, len(cells))
+        except KeyboardInterrupt:  # Ctrl-C, SIGTERM (bench.faults.cli): no worker outlives us
+            stop_pool(pool)
+            raise MatrixInterrupted([rows[cell] for cell in cells if cell in rows],
+                                    len(cells)) from None
+        pool.shutdown()
     return [rows[cell] for cell in cells]
+
+
+class MatrixInterrupted(KeyboardInterrupt):
+    """The matrix was stopped (Ctrl-C, SIGTERM): the rows that finished, of ``planned``."""
+
+    def __init__(self, rows: list[dict[str, Any]], planned: int) -> None:
+        super().__init__(f"{len(rows)} of {planned} runs finished")
+        self.rows = rows
+        self.planned = planned
+
+
+def _worker_signals() -> None:
+    """A pool worker ignores Ctrl-C (the terminal's goes to the whole process group): the
+    parent decides, and stops the workers itself (:func:`stop_pool`)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def stop_pool(pool: concurrent.futures.ProcessPoolExecutor, grace: float = 5.0) -> None:
+    """Stop every worker process of ``pool`` now: SIGTERM (a lockstep run ends at its next
+    control cycle, its trace completed), SIGKILL after ``grace`` s; none is left behind."""
+    procs = list(getattr(pool, "_processes", {}).values())  # the executor's own processes
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    deadline = time.monotonic() + grace
+    for proc in procs:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
 
 
 def _fmt(v: Any) -> str:
