@@ -772,11 +772,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from bench import sweep as sw
+    from bench.campaign.cli import sigterm_as_interrupt
+    from bench.campaign.progress import Progress
 
     plan = sw.plan(args.param, args.values, args.controllers.upper(), args.scenario,
                    args.set or [])
+    sw.check_size(plan)
     bus = _prepare_bus(args)
     out = _out(args.out)
+    loop = "direct loop" if bus is None else f"bus: {_bus_label(bus[0], args.mode)}"
+    definition = {"scenario": args.scenario, "set": list(args.set or []),
+                  "estimator": args.estimator, "loop": loop}
+    done = sw.resume(plan, out, definition) if args.resume else 0
 
     def runner(sc: Scenario, letter: str) -> dict:
         if bus is None:
@@ -796,11 +803,26 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             return {"error": res.outcome.reason}
         return res.metrics
 
-    show = _progress(args.quiet, f"sweep {args.param}")
-    progress = (lambda done, total: show(done, total)) if show is not None else None
-    sw.run(plan, runner, progress)
-    loop = "direct loop" if bus is None else f"bus: {_bus_label(bus[0], args.mode)}"
-    paths = sw.write(plan, out, loop)
+    total = len(plan.values) * len(plan.controllers)
+    bar = Progress(total, done, quiet=args.quiet, label=f"sweep {args.param}")
+
+    def progress(finished: int, planned: int) -> None:
+        sw.write_state(plan, out, definition)  # a crash or a signal loses no finished run
+        bar.update(1)
+
+    try:
+        with sigterm_as_interrupt():
+            sw.run(plan, runner, progress)
+    except KeyboardInterrupt:
+        bar.close()
+        sw.write_state(plan, out, definition)
+        sw.write_csv(plan, out)
+        print(f"skidbench: interrupted: {len(plan.results)} of {total} runs are in "
+              f"{out / 'sweep.json'} (\"complete\": false) and {out / 'sweep.csv'}; resume "
+              "with the same command and --resume", file=sys.stderr)
+        return 130
+    bar.close()
+    paths = sw.write(plan, out, loop, definition)
     print(sw.format_summary(plan))
     failed = [f"{plan.label(i)}/{c}: {m['error']}" for (i, c), m in plan.results.items()
               if "error" in m]
@@ -864,6 +886,9 @@ def add_sweep(sub: Subparsers) -> None:
                    help="values in TOML syntax, e.g. 0.5 0.7 0.9 or [0.9,0.1,0.9,0.9]")
     p.add_argument("--controllers", default="ABCD", metavar="LETTERS",
                    help="controllers to run (default ABCD)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted sweep in DIR (the same options): run only "
+                        "the runs its sweep.json does not hold")
     _add_direct_arg(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
 

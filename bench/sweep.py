@@ -21,6 +21,8 @@ from bench.table import LABELS
 
 Runner = Callable[[Scenario, str], dict[str, Any]]
 """Runs one controller on one scenario and returns its quality indexes."""
+MAX_RUNS = 1000
+"""Runs (values x controllers) a sweep may plan; a larger study is a campaign."""
 
 
 @dataclass
@@ -68,13 +70,55 @@ def plan(param: str, raw_values: Sequence[str], controllers: str,
     return Sweep(param, values, controllers, scenarios)
 
 
+def check_size(sweep: Sweep) -> None:
+    """ScenarioError (one line) for a sweep of more than MAX_RUNS runs."""
+    runs = len(sweep.values) * len(sweep.controllers)
+    if runs > MAX_RUNS:
+        raise ScenarioError(f"{len(sweep.values)} values x {len(sweep.controllers)} "
+                            f"controllers = {runs} runs: a sweep runs at most {MAX_RUNS} "
+                            "(docs/RELIABILITY.md); split it, or sample it with skidbench "
+                            "montecarlo")
+
+
+def resume(sweep: Sweep, out: Path, definition: dict[str, Any]) -> int:
+    """Take the finished runs of the same sweep from ``out``/sweep.json; how many.
+
+    ScenarioError when there is none or it is another sweep (a different definition).
+    """
+    import json
+
+    path = out / "sweep.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        raise ScenarioError(f"--resume: no sweep to resume in {out} (no readable "
+                            "sweep.json)") from None
+    mine = {"param": sweep.param, "values": sweep.values, "controllers": sweep.controllers,
+            **definition}
+    theirs = {k: data.get(k) for k in mine}
+    if theirs != mine:
+        differ = next(k for k in mine if theirs[k] != mine[k])
+        raise ScenarioError(f"--resume: the sweep in {out} is another one ({differ} "
+                            f"{theirs[differ]!r}, not {mine[differ]!r})")
+    index = {(sweep.label(i), c): (i, c) for i in range(len(sweep.values))
+             for c in sweep.controllers}
+    for key, metrics in (data.get("results") or {}).items():
+        label, _, c = key.rpartition("/")
+        if (label, c) in index and isinstance(metrics, dict):
+            sweep.results[index[(label, c)]] = metrics
+    return len(sweep.results)
+
+
 def run(sweep: Sweep, runner: Runner, progress: Callable[[int, int], None] | None = None
         ) -> Sweep:
-    """Run every controller at every value; a failed run is recorded with its reason."""
+    """Run every controller at every value not run yet (a resumed sweep's are); a failed
+    run is recorded with its reason. ``progress(done, total)`` after each run."""
     total = len(sweep.values) * len(sweep.controllers)
-    done = 0
+    done = len(sweep.results)
     for i, sc in enumerate(sweep.scenarios):
         for c in sweep.controllers:
+            if (i, c) in sweep.results:
+                continue
             try:
                 sweep.results[(i, c)] = runner(sc, c)
             except (ValueError, RuntimeError) as exc:  # e.g. an infeasible manoeuvre
@@ -85,25 +129,51 @@ def run(sweep: Sweep, runner: Runner, progress: Callable[[int, int], None] | Non
     return sweep
 
 
-def write(sweep: Sweep, out: Path, loop: str | None = None) -> dict[str, Path]:
-    """sweep.csv (one row per value and controller), sweep.json and sweep.png.
+def write_state(sweep: Sweep, out: Path, definition: dict[str, Any]) -> Path:
+    """sweep.json as it stands (after every run): ``complete`` false until every run is in.
 
-    ``loop``: how the runs ran (direct loop, or the bus and time model), kept in sweep.json.
+    ``definition``: what else defines the sweep (scenario, overrides, estimator, loop),
+    compared by :func:`resume`.
     """
+    total = len(sweep.values) * len(sweep.controllers)
+    data = {"param": sweep.param, "values": sweep.values, "controllers": sweep.controllers,
+            **definition, "complete": len(sweep.results) >= total,
+            "runs": {"planned": total, "finished": len(sweep.results)},
+            "results": {f"{sweep.label(i)}/{c}": {k: m.get(k) for k in (*INDEX_KEYS, "error")
+                                                   if k in m}
+                        for (i, c), m in sorted(sweep.results.items())}}
+    write_json(out / "sweep.json", data)
+    return out / "sweep.json"
+
+
+def write_csv(sweep: Sweep, out: Path) -> Path:
+    """sweep.csv: one row per finished value and controller."""
     csv_path = out / "sweep.csv"
     with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow([sweep.param, "controller", *INDEX_KEYS, "error"])
         for (i, c), m in sorted(sweep.results.items()):
-            w.writerow([sweep.label(i), c, *[repr(float(m[k])) if k in m else "" for k in
-                                             INDEX_KEYS], m.get("error", "")])
-    data = {"param": sweep.param, "values": sweep.values, "controllers": sweep.controllers,
-            **({"loop": loop} if loop is not None else {}),
-            "results": {f"{sweep.label(i)}/{c}": {k: m.get(k) for k in (*INDEX_KEYS, "error")
-                                                   if k in m}
-                        for (i, c), m in sorted(sweep.results.items())}}
-    write_json(out / "sweep.json", data)
-    return {"csv": csv_path, "json": out / "sweep.json", "png": plot(sweep, out / "sweep.png")}
+            w.writerow([sweep.label(i), c, *[repr(float(m[k])) if m.get(k) is not None
+                                             else "" for k in INDEX_KEYS], m.get("error", "")])
+    return csv_path
+
+
+def write(sweep: Sweep, out: Path, loop: str | None = None,
+          definition: dict[str, Any] | None = None) -> dict[str, Path]:
+    """sweep.csv (one row per value and controller), sweep.json and sweep.png.
+
+    ``loop``: how the runs ran (direct loop, or the bus and time model), kept in sweep.json
+    with the rest of ``definition`` (see :func:`write_state`).
+    """
+    definition = {**(definition or {}), **({"loop": loop} if loop is not None else {})}
+    return {"csv": write_csv(sweep, out), "json": write_state(sweep, out, definition),
+            "png": plot(sweep, out / "sweep.png")}
+
+
+def _value(m: dict[str, Any], key: str) -> float:
+    """An index as a float; NaN when absent or null (a resumed run's NaN is null)."""
+    v = m.get(key)
+    return math.nan if v is None else float(v)
 
 
 def plot(sweep: Sweep, path: Path) -> Path:
@@ -122,7 +192,7 @@ def plot(sweep: Sweep, path: Path) -> Path:
     fig, axes = plt.subplots(3, 4, figsize=(15, 9.5), dpi=110)
     for ax, key in zip(axes.flat, INDEX_KEYS, strict=False):
         for c in sweep.controllers:
-            ys = [float(sweep.results.get((i, c), {}).get(key, math.nan)) for i in order]
+            ys = [_value(sweep.results.get((i, c), {}), key) for i in order]
             ax.plot(xs, ys, marker="o", color=controller_color(c), label=f"controller {c}")
         ax.set_title(f"{LABELS[key]} ({INDEX_UNITS[key]})")
         ax.set_xlabel(sweep.param)
@@ -153,7 +223,7 @@ def format_summary(sweep: Sweep, keys: Sequence[str] = SUMMARY_KEYS) -> str:
         if "error" in m:
             rows.append([sweep.label(i), c, f"failed: {m['error']}"] + [""] * (len(keys) - 1))
         else:
-            rows.append([sweep.label(i), c, *[f"{float(m[k]):.4g}" for k in keys]])
+            rows.append([sweep.label(i), c, *[f"{_value(m, k):.4g}" for k in keys]])
     widths = [max(len(r[j]) for r in rows) for j in range(len(head))]
     return "\n".join("  ".join(cell.rjust(w) if j > 1 else cell.ljust(w)
                                 for j, (cell, w) in enumerate(zip(r, widths, strict=True)))

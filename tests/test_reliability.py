@@ -278,6 +278,68 @@ def test_sigterm_to_a_campaign_stops_its_dask_workers(tmp_path) -> None:
     assert "interrupted" in err and "resume with" in err
 
 
+# ------------------------------------------------------------------ sweeps
+SWEEP_SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
+               "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+
+
+def test_a_sweep_above_its_bound_is_refused(tmp_path, capsys) -> None:
+    from bench.sweep import MAX_RUNS
+
+    values = [f"{0.2 + 0.001 * k:.3f}" for k in range(MAX_RUNS // 4 + 1)]
+    _refused(capsys, ["sweep", "--param", "motion.v_d", "--values", *values, "--direct",
+                      "--out", str(tmp_path / "s")], f"at most {MAX_RUNS}", "runs")
+    assert not (tmp_path / "s").exists()
+
+
+def test_an_interrupted_sweep_keeps_its_runs_and_resumes(tmp_path, monkeypatch,
+                                                         capsys) -> None:
+    """SIGINT mid-sweep: exit 130, one line, the finished runs in sweep.json (complete:
+    false) and sweep.csv; --resume runs only the others, and shows its progress."""
+    out = tmp_path / "s"
+    argv = ["sweep", "--param", "motion.v_d", "--values", "0.2", "0.25", "0.3", "0.35", "0.4",
+            "0.45", "0.5", "0.55", "--controllers", "AB", "--direct", "--estimator", "ideal",
+            *SWEEP_SHORT, "--out", str(out)]
+
+    def finished() -> int:
+        try:
+            return json.loads((out / "sweep.json").read_text())["runs"]["finished"]
+        except (OSError, ValueError, KeyError):
+            return 0
+
+    run = subprocess.Popen(CLI + argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    deadline = time.monotonic() + 120
+    while finished() < 2:
+        assert run.poll() is None and time.monotonic() < deadline, run.communicate()
+        time.sleep(0.05)
+    run.send_signal(signal.SIGINT)
+    _, err = run.communicate(timeout=60)
+    assert run.returncode == 130, err
+    lines = [x for x in err.splitlines() if x.startswith("skidbench:")]
+    assert len(lines) == 1 and "interrupted" in lines[0] and "--resume" in lines[0], err
+    data = json.loads((out / "sweep.json").read_text())
+    kept = data["runs"]["finished"]
+    assert data["complete"] is False and 2 <= kept < 16 and len(data["results"]) == kept
+    assert (out / "sweep.csv").read_text().count("\n") == kept + 1
+    import bench.simulate as simulate
+
+    real, calls = simulate.run_direct, []
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(simulate, "run_direct", counted)
+    capsys.readouterr()
+    assert main([*argv, "--resume"]) == 0
+    assert len(calls) == 16 - kept  # only what was missing
+    assert "sweep motion.v_d: 16/16" in capsys.readouterr().err  # the progress, as campaigns
+    data = json.loads((out / "sweep.json").read_text())
+    assert data["complete"] is True and len(data["results"]) == 16
+    assert main([*argv[:-2], "--controllers", "A", "--out", str(out), "--resume"]) == 2
+
+
 # ------------------------------------------------------------------ earlier traces
 def test_a_negative_seed_is_bad_input_and_leaves_the_earlier_run_whole(tmp_path,
                                                                         capsys) -> None:
