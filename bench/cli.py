@@ -407,6 +407,23 @@ def _one(args: argparse.Namespace, sc: Scenario, letter: str, out: Path, bus: tu
     return metrics, res.outcome.exit_code, res.timeseries.arrays()
 
 
+def _one_here(args: argparse.Namespace, sc: Scenario, letter: str, out: Path,
+              bus: tuple | None) -> tuple[dict, int, dict]:
+    """:func:`_one`, then the earlier run's files it did not rewrite removed from ``out``
+    (a result directory holds one run's files: no old trace beside a direct run's)."""
+    from bench.outputs import earlier_run_files, remove_stale
+
+    earlier = earlier_run_files(out)
+    result = _one(args, sc, letter, out, bus)
+    written = [out / "metrics.json", out / "timeseries.csv"]
+    if bus is None:
+        written.append(out / "summary.json")
+    else:
+        written.append(bus[2])
+    remove_stale(earlier, written)
+    return result
+
+
 def _prepare_bus(args: argparse.Namespace) -> tuple[Any, Any] | None:
     """(bus settings, codec) for a bus run, None with --direct; all checked before running."""
     if getattr(args, "direct", False):
@@ -438,7 +455,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if bus is not None:
         trace = Path(trace_name) if trace_name else out / DEFAULT_TRACE
         bus = (*bus, trace)
-    metrics, code, _ = _one(args, sc, letter, out, bus)
+    metrics, code, _ = _one_here(args, sc, letter, out, bus)
     _print_indexes(letter, metrics, _planned_seconds(sc))
     print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'}"
           + ("" if bus is None else f", {bus[2]} (bus: {_bus_label(bus[0], args.mode)})"))
@@ -470,7 +487,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for letter in CONTROLLERS:
         sub = _out(out / letter)
         one_bus = None if bus is None else (*bus, sub / trace_name)
-        metrics, code, cols = _one(args, sc, letter, sub, one_bus)
+        metrics, code, cols = _one_here(args, sc, letter, sub, one_bus)
         worst = max(worst, code)
         if code == 130:  # Ctrl-C: stop the comparison, keep what was written
             status[letter] = "interrupted"
@@ -590,6 +607,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
     estimator = make_estimator(sc, args.estimator)
     out = _out(args.out) if args.out else None
     path = args.trace if args.trace is not None else (out / DEFAULT_TRACE if out else None)
+    from bench.outputs import earlier_run_files
+
+    earlier = earlier_run_files(out) if out is not None else set()
     bus = open_bus(settings)  # BusError: one line, before any trace file is made
     trace = open_trace(path, args.trace_channel, args.mode)
     log = Recorder(CONTROL_LOG_COLUMNS)
@@ -632,6 +652,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
     if out is not None:
         log.write_csv(out / "timeseries.csv")
         write_json(out / "metrics.json", metrics)
+        from bench.outputs import remove_stale
+
+        remove_stale(earlier, [out / "timeseries.csv", out / "metrics.json", path])
     _tell(letter, metrics)
     if outcome.exit_code == 130:
         print("skidbench: interrupted; drives stopped safely", file=sys.stderr)
@@ -754,7 +777,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise UsageError(f"{trace}: {info['frames']} frames but no control cycle (needs SYNC "
                          "frames and at least two cycles with the controller's frames)")
     out = _out(args.out)
+    from bench.outputs import earlier_run_files, remove_stale
+
+    earlier = earlier_run_files(out)
     write_replay(out, metrics, series)
+    remove_stale(earlier, [out / "metrics.json", out / "timeseries.csv", trace])
     print(format_text({"replay": metrics}))
     print(f"{info['frames']} frames, {info['cycles']} control cycles; "
           f"skipped {info['skipped_lines']} {info['unit']}(s)"

@@ -14,7 +14,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -92,3 +92,44 @@ def out_dir(path: str | Path) -> Path:
         raise ValueError(f"cannot write to output directory {p}: "
                          f"{exc.strerror or exc}") from None
     return p
+
+
+RUN_FILES = ("metrics.json", "timeseries.csv", "summary.json")
+"""What a run, a replay or an open-loop run writes in its result directory (with a trace)."""
+DEFAULT_TRACE = "trace.log"
+
+
+def earlier_run_files(out: str | Path) -> set[Path]:
+    """The files an earlier run left in ``out``: RUN_FILES, the default trace and the trace
+    its metrics.json names when it is in ``out`` (each also under its partial name)."""
+    from canbus.trace import partial_path
+
+    out = Path(out)
+    found = {out / name for name in RUN_FILES if (out / name).is_file()}
+    traces = [out / DEFAULT_TRACE]
+    try:
+        named = json.loads((out / "metrics.json").read_text(encoding="utf-8")).get("trace")
+    except (OSError, ValueError, AttributeError):
+        named = None
+    if isinstance(named, str) and named:
+        traces.append(Path(named))
+    here = out.resolve()
+    for trace in traces:
+        with contextlib.suppress(ValueError):
+            for path in (trace, partial_path(trace)):
+                if path.is_file() and path.resolve().parent == here:
+                    found.add(path)
+    return found
+
+
+def remove_stale(earlier: Iterable[Path], kept: Iterable[str | Path | None]) -> list[Path]:
+    """Remove the earlier run's files that this run did not write (``kept``: what it wrote,
+    and its input), so a result directory holds one run's files; the removed ones."""
+    keep = {Path(p).resolve() for p in kept if p is not None}
+    removed = []
+    for path in earlier:
+        if path.resolve() not in keep:
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+                removed.append(path)
+    return removed

@@ -371,5 +371,46 @@ def test_a_failure_after_the_trace_is_opened_never_replaces_the_earlier_trace(
     assert after["trace.partial.log"].count(b"\n") > 100  # the failed run's own, complete
 
 
+# ------------------------------------------------------------------ one run per directory
+def _names(out: Path) -> set[str]:
+    return {p.name for p in out.iterdir()}
+
+
+def test_a_result_directory_holds_one_runs_files(tmp_path) -> None:
+    """A bus run, then a --direct run, another --trace name, a replay, in one --out: each
+    leaves only its own files (the earlier run's trace removed once the new run is done)."""
+    out = tmp_path / "run"
+    bus = ["run", "--controller", "A", "--interface", "skidbench", "--estimator", "ideal",
+           "--quiet", *SHORT, "--out", str(out)]
+    assert main(bus) == 0
+    assert _names(out) == {"metrics.json", "timeseries.csv", "trace.log"}
+    assert main(["run", "--controller", "A", "--direct", "--estimator", "ideal", "--quiet",
+                 *SHORT, "--out", str(out)]) == 0
+    assert _names(out) == {"metrics.json", "timeseries.csv", "summary.json"}
+    assert main([*bus, "--trace", str(out / "first.asc")]) == 0
+    assert _names(out) == {"metrics.json", "timeseries.csv", "first.asc"}
+    assert main(bus) == 0  # the default trace name again: first.asc goes
+    assert _names(out) == {"metrics.json", "timeseries.csv", "trace.log"}
+    source = tmp_path / "source.log"
+    source.write_bytes((out / "trace.log").read_bytes())
+    assert main(["replay", str(source), "--quiet", "--out", str(out)]) == 0
+    assert _names(out) == {"metrics.json", "timeseries.csv"}
+    assert main(bus) == 0
+    assert main(["replay", str(out / "trace.log"), "--quiet", "--out", str(out)]) == 0
+    assert _names(out) == {"metrics.json", "timeseries.csv", "trace.log"}  # its input stays
+
+
+def test_a_direct_comparison_leaves_no_bus_trace_behind(tmp_path) -> None:
+    out = tmp_path / "cmp"
+    for letter in "AB":
+        (out / letter).mkdir(parents=True)
+        (out / letter / "trace.log").write_text("(1700000000.000000) can0 080#01\n")
+        (out / letter / "metrics.json").write_text('{"trace": "trace.log"}\n')
+    assert main(["compare", "--direct", "--estimator", "ideal", "--quiet", *SHORT,
+                 "--out", str(out)]) == 0
+    for letter in "ABCD":
+        assert _names(out / letter) == {"metrics.json", "timeseries.csv", "summary.json"}
+
+
 if __name__ == "__main__":  # pragma: no cover
     pytest.main([__file__])
