@@ -229,9 +229,10 @@ def _running(pid: int) -> bool:
     return state != "Z"
 
 
-def _signal_with_workers(argv: list[str], out: Path, sig: int, ready) -> tuple[str, list[int]]:
+def _signal_with_workers(argv: list[str], out: Path, sig: int, ready, code: int = 130
+                         ) -> tuple[str, list[int]]:
     """Start a command with workers, signal it once ``ready()``, return its stderr and
-    the worker processes it had; it must exit 130 within 30 s and leave none running."""
+    the worker processes it had; it must exit ``code`` within 30 s and leave none running."""
     run = subprocess.Popen(CLI + [*argv, "--out", str(out)], stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
@@ -241,8 +242,8 @@ def _signal_with_workers(argv: list[str], out: Path, sig: int, ready) -> tuple[s
         time.sleep(0.1)
     workers = _process_tree(run.pid)
     run.send_signal(sig)
-    _, err = run.communicate(timeout=30)
-    assert run.returncode == 130, err
+    _, err = run.communicate(timeout=30)  # the workers hold its pipes while they run
+    assert run.returncode == code, err
     time.sleep(0.3)
     assert workers and not [p for p in workers if _running(p)], workers
     assert "Traceback" not in err
@@ -263,6 +264,13 @@ def test_a_signal_to_the_fault_matrix_stops_its_workers_and_keeps_what_finished(
     done = int(lines[0].split("interrupted: ")[1].split()[0])
     assert len(rows) - 1 == done
     assert not (out / "report.md").exists()
+
+
+def test_the_fault_matrix_workers_die_with_a_killed_parent(tmp_path) -> None:
+    out = tmp_path / "m"
+    _signal_with_workers(["faults", "--controllers", "ABCD", "--faults", "node_silent",
+                          "--workers", "2", "--quiet"], out, signal.SIGKILL,
+                         lambda: any(out.glob("runs/*/trace.log")), code=-signal.SIGKILL)
 
 
 def test_sigterm_to_a_campaign_stops_its_dask_workers(tmp_path) -> None:

@@ -190,12 +190,20 @@ class MatrixInterrupted(KeyboardInterrupt):
         self.planned = planned
 
 
+PR_SET_PDEATHSIG = 1
+"""Linux prctl option: the signal a process gets when its parent dies."""
+
+
 def _worker_signals() -> None:
     """A pool worker ignores Ctrl-C (the terminal's goes to the whole process group): the
-    parent decides, and stops the workers itself (:func:`stop_pool`)."""
+    parent decides, and stops the workers itself (:func:`stop_pool`). On Linux a worker
+    is killed when the parent dies (SIGKILL included), so none is orphaned."""
+    import ctypes
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError, AttributeError):  # not Linux: stop_pool only
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 def stop_pool(pool: concurrent.futures.ProcessPoolExecutor, grace: float = 5.0) -> None:
