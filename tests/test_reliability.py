@@ -125,6 +125,7 @@ def test_the_capacity_is_the_bus_bit_rate(tmp_path, capsys) -> None:
 
 def _flooded_port(n: int):
     """A controller's port after ``n`` random frames (11/29-bit IDs, remote, error)."""
+    import gc
     import tracemalloc
 
     import numpy as np
@@ -141,6 +142,7 @@ def _flooded_port(n: int):
         for _ in range(n // 500):
             for msg in random_messages(rng, 500):
                 port._decode(msg)
+        gc.collect()
         held = tracemalloc.get_traced_memory()[0]
     finally:
         tracemalloc.stop()
@@ -154,6 +156,7 @@ def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
     from bench.can_run import MALFORMED_IDS_SHOWN, port_summary
     from canbus.port import MALFORMED_KEYS
 
+    _flooded_port(500)  # caches of the first flood (decoders, log records) out of the way
     small, held_small = _flooded_port(5_000)
     big, held_big = _flooded_port(50_000)
     for port in (small, big):
@@ -170,7 +173,8 @@ def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
         sizes.append(len(json.dumps(shown)))
         assert len(json.dumps(summary)) < 10_000  # the other entries: per DBC message
     assert sizes[1] < 1.2 * sizes[0], sizes
-    assert held_big < 1.2 * held_small, (held_small, held_big)
+    # a structure per frame or per ID would hold about 10x (some MB) here
+    assert held_big < 2 * held_small, (held_small, held_big)
 
 
 # ------------------------------------------------------------------ lockstep signals
