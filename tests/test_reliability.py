@@ -412,7 +412,10 @@ def test_a_result_directory_holds_one_runs_files(tmp_path) -> None:
     assert _names(out) == {"metrics.json", "timeseries.csv", "trace.log"}  # its input stays
 
 
-def test_a_direct_comparison_leaves_no_bus_trace_behind(tmp_path) -> None:
+def test_a_direct_comparison_leaves_no_bus_trace_behind(tmp_path, monkeypatch) -> None:
+    import bench.report
+
+    monkeypatch.setattr(bench.report, "write_report", lambda *a, **k: None)  # no figures
     out = tmp_path / "cmp"
     for letter in "AB":
         (out / letter).mkdir(parents=True)
