@@ -217,6 +217,15 @@ def make_port(bus: Any, codec: dbc.Codec, settings: BusSettings, mode: str, Ts: 
                    bitrate=settings.bitrate or database_bitrate(codec.db))
 
 
+def _trace_closer(trace: TraceWriter) -> Callable[..., bool]:
+    """An ExitStack exit callback: the trace takes its name only when no exception ends
+    the block (a failed run never replaces an earlier complete trace)."""
+    def close(exc_type: Any, exc: Any, tb: Any) -> bool:
+        trace.close(commit=exc_type is None)
+        return False
+    return close
+
+
 Setup = Callable[[RobotNode, ControllerNode], None]
 """Called with the emulated robot's node and the controller node before they start
 (tests; a fault layer can wrap their ports here)."""
@@ -232,7 +241,8 @@ async def _run_pair(scenario: Scenario, letter: str, settings: BusSettings, mode
                     setup: Setup | None) -> tuple[Outcome, dict[str, Any]]:
     simulated = mode == "lockstep"
     Ts = scenario.control.Ts
-    install_stop_signals(asyncio.current_task())  # type: ignore[arg-type]
+    if not simulated:  # lockstep: the signals set a flag each cycle checks (LockstepStop)
+        install_stop_signals(asyncio.current_task())  # type: ignore[arg-type]
     ctrl_bus, robot_bus = buses
     clock = None
     if not simulated:
@@ -318,11 +328,16 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (choose lockstep or realtime)")
     settings = bus_settings(interface, channel, bitrate)
+    stop = LockstepStop()
+    if mode == "lockstep":  # the loop seldom yields: a signal is seen between cycles
+        progress = stop.checking(progress)
     wall0 = time.perf_counter()
     plant_log = Recorder(["sync", *PLANT_COLUMNS])
     control_log = Recorder(CONTROL_LOG_COLUMNS)
     box: dict[str, Any] = {}
     with contextlib.ExitStack() as stack:
+        if mode == "lockstep":
+            stack.enter_context(stop.installed())
         buses = []
         for _ in range(2):
             bus = open_bus(settings)
@@ -330,10 +345,10 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
             buses.append(bus)
         trace = open_trace(trace_path, trace_channel, mode)
         if trace is not None:
-            stack.callback(trace.close)
+            stack.push(_trace_closer(trace))
         robot_trace = open_trace(robot_trace_path, trace_channel, mode)
         if robot_trace is not None:
-            stack.callback(robot_trace.close)
+            stack.push(_trace_closer(robot_trace))
         try:
             outcome, stats = asyncio.run(_run_pair(
                 scenario, letter, settings, mode, (buses[0], buses[1]), trace, robot_trace,
@@ -346,14 +361,15 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
             outcome.reason = "interrupted (Ctrl-C or SIGTERM); drives stopped safely"
             stats = (port_summary(box["port"], node.sync_index * scenario.control.Ts)
                      if node is not None else {})
-    merged = merge_truth(plant_log, control_log)
-    arrays = merged.column_views()
-    metrics = quality_indexes(arrays) if len(merged) > 1 else {}
-    if metrics:
-        metrics["estimator"] = {"kind": type(estimator or IdealEstimator()).__name__,
-                                **estimator_metrics(arrays, scenario.robot.geometry.wheel_y)}
-        metrics["bus"] = bus_metrics(control_log)
-    metrics["timing"] = timing_summary(outcome, scenario.control.Ts)
+        # inside the traces' block: a failure here leaves them partial, an earlier one whole
+        merged = merge_truth(plant_log, control_log)
+        arrays = merged.column_views()
+        metrics = quality_indexes(arrays) if len(merged) > 1 else {}
+        if metrics:
+            metrics["estimator"] = {"kind": type(estimator or IdealEstimator()).__name__,
+                                    **estimator_metrics(arrays, scenario.robot.geometry.wheel_y)}
+            metrics["bus"] = bus_metrics(control_log)
+        metrics["timing"] = timing_summary(outcome, scenario.control.Ts)
     return BusRun(controller=letter, outcome=outcome, metrics=metrics, timeseries=merged,
                   control_log=control_log, wall_time=time.perf_counter() - wall0,
                   trace_path=Path(trace_path) if trace_path else None,
@@ -366,24 +382,101 @@ def port_summary(port: CanPort, duration: float) -> dict[str, Any]:
     ``foreign_frames``: frames on the node's own IDs it did not send, per ID;
     ``malformed_frames``: per ID, per reason (unknown ID, undecodable data, extended
     ID, remote frame, error frame, CAN FD frame; datagrams the interface could not
-    read under ``unreadable``).
+    read under ``unreadable``), the MALFORMED_IDS_SHOWN IDs with the most frames and
+    the rest under ``others`` (:func:`malformed_summary`).
     """
     st = port.stats
     codec = port.codec
     foreign = {f"0x{fid:03X}" + (f" {codec.name_of(fid)}" if codec.name_of(fid) else ""): n
                for fid, n in sorted(st.foreign.items())}
-    malformed: dict[str, dict[str, int]] = {}
-    for (fid, reason), n in sorted(st.malformed.items()):
-        key = "unreadable" if fid == UNREADABLE else f"0x{fid:03X}"
-        malformed.setdefault(key, {})[reason] = n
     return {"frames_sent": st.sent, "frames_received": st.received,
             "unknown_frames": st.unknown, "undecodable_frames": st.undecodable,
-            "foreign_frames": foreign, "malformed_frames": malformed,
+            "foreign_frames": foreign, "malformed_frames": malformed_summary(st.malformed),
             "echoes_dropped": st.echoes,
             "bits": st.bits, "bitrate": port.bitrate, "duration_s": duration,
             "bus_load": st.bits / duration / port.bitrate if duration > 0 else math.nan,
             "frames": dict(sorted(st.by_name.items())),
             "short_frames": {f"0x{fid:03X}": n for fid, n in sorted(st.short.items())}}
+
+
+class LockstepStop:
+    """SIGINT and SIGTERM in a lockstep run: a flag the controller checks every cycle.
+
+    A lockstep run's event loop seldom yields (the robot answers inline), so neither
+    asyncio's Ctrl-C handling nor a loop signal handler would act before the run's end.
+    The handler only records the signal; the next control cycle ends the run with
+    exit code 130 through the controller's safe stop (drives to 0 V), and the trace and
+    metrics are written as for any stopped run. A second signal acts at once
+    (KeyboardInterrupt), for a run stuck outside the control cycles.
+    """
+
+    REASON = "interrupted ({}); drives stopped safely"
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    @contextlib.contextmanager
+    def installed(self) -> Any:
+        """The handlers for the block (main thread only; elsewhere nothing changes)."""
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+        previous = {sig: signal.signal(sig, self._handle)
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield self
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def checking(self, progress: Callable[[int, int], None] | None
+                 ) -> Callable[[int, int], None]:
+        """The per-cycle callback: ends the run once a signal came, then ``progress``."""
+        from controllers.node import StopRun
+
+        def on_cycle(k: int, n: int) -> None:
+            if self.signum is not None:
+                name = signal.Signals(self.signum).name
+                raise StopRun(self.REASON.format("Ctrl-C" if name == "SIGINT" else name), 130)
+            if progress is not None:
+                progress(k, n)
+        return on_cycle
+
+
+MALFORMED_IDS_SHOWN = 32
+"""IDs listed one by one in ``bus_stats.malformed_frames``; the others are summed."""
+
+
+def malformed_summary(counts: dict[tuple[int, str], int]) -> dict[str, dict[str, int]]:
+    """Malformed frames per ID and reason: the MALFORMED_IDS_SHOWN IDs with the most
+    frames (ties: lower ID), ``unreadable`` datagrams, everything else under ``others``
+    (the port's own overflow, OTHER_IDS, included). Every frame is counted once."""
+    per_id: dict[int, dict[str, int]] = {}
+    for (fid, reason), n in counts.items():
+        per_id.setdefault(fid, {})[reason] = n
+    ranked = sorted((fid for fid in per_id if fid >= 0),
+                    key=lambda fid: (-sum(per_id[fid].values()), fid))
+    shown = set(ranked[:MALFORMED_IDS_SHOWN])
+    out: dict[str, dict[str, int]] = {}
+    others: dict[str, int] = {}
+    for fid in sorted(per_id):
+        if fid in shown:
+            out[f"0x{fid:03X}"] = dict(sorted(per_id[fid].items()))
+        elif fid == UNREADABLE:
+            out["unreadable"] = dict(sorted(per_id[fid].items()))
+        else:
+            for reason, n in per_id[fid].items():
+                others[reason] = others.get(reason, 0) + n
+    if others:
+        out["others"] = dict(sorted(others.items()))
+    return out
 
 
 def install_stop_signals(task: asyncio.Task) -> None:

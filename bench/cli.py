@@ -59,26 +59,28 @@ def _with_cli_faults(sc: Scenario, options: list[str]) -> Scenario:
     return dataclasses.replace(sc, faults=(*sc.faults, *specs))
 
 
-def _check_faults(sc: Scenario, codec: Any) -> None:
-    """Every fault's target against the DBC and its parameters, before --out is touched."""
+def _check_faults(sc: Scenario, codec: Any, bitrate: int | None = None) -> None:
+    """Every fault's target against the DBC and its parameters (an injecting fault within
+    what the wire carries at ``bitrate``), before --out is touched."""
     from bench.faults.inject import check_faults
     from bench.faults.spec import FaultError
 
     try:
-        check_faults(sc.faults, sc, codec)
+        check_faults(sc.faults, sc, codec, bitrate)
     except FaultError as exc:
         raise UsageError(str(exc)) from None
 
 
-def _fault_run(sc: Scenario, codec: Any, side: str) -> tuple[Scenario, Any]:
+def _fault_run(sc: Scenario, codec: Any, side: str, bitrate: int | None = None
+               ) -> tuple[Scenario, Any]:
     """(scenario with its GNSS faults, FaultRun or None) for one node alone on the bus."""
     if not sc.faults:
         return sc, None
     from bench.faults.inject import FaultRun, scenario_with_faults
 
-    _check_faults(sc, codec)
+    _check_faults(sc, codec, bitrate)
     sc = scenario_with_faults(sc, sc.faults)
-    fr = FaultRun(sc.faults, sc, codec)
+    fr = FaultRun(sc.faults, sc, codec, bitrate)
     other = fr.sides() - {side}
     if other:
         where = "skidbench plant" if side == "controller" else "skidbench controller"
@@ -424,6 +426,23 @@ def _one(args: argparse.Namespace, sc: Scenario, letter: str, out: Path, bus: tu
     return metrics, res.outcome.exit_code, res.timeseries.arrays()
 
 
+def _one_here(args: argparse.Namespace, sc: Scenario, letter: str, out: Path,
+              bus: tuple | None) -> tuple[dict, int, dict]:
+    """:func:`_one`, then the earlier run's files it did not rewrite removed from ``out``
+    (a result directory holds one run's files: no old trace beside a direct run's)."""
+    from bench.outputs import earlier_run_files, remove_stale
+
+    earlier = earlier_run_files(out)
+    result = _one(args, sc, letter, out, bus)
+    written = [out / "metrics.json", out / "timeseries.csv"]
+    if bus is None:
+        written.append(out / "summary.json")
+    else:
+        written.append(bus[2])
+    remove_stale(earlier, written)
+    return result
+
+
 def _prepare_bus(args: argparse.Namespace) -> tuple[Any, Any] | None:
     """(bus settings, codec) for a bus run, None with --direct; all checked before running."""
     if getattr(args, "direct", False):
@@ -449,7 +468,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if bus is None and sc.faults:
         raise UsageError("the scenario's [[faults]] act on a bus run: drop --direct")
     if sc.faults:
-        _check_faults(sc, bus[1])
+        _check_faults(sc, bus[1], bus[0].bitrate)
     chosen = (_check_trace_path(_trace_path(args.trace, args.out), args.out)
               if bus and args.trace else None)
     out = _out(args.out)
@@ -457,7 +476,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         trace = chosen if chosen is not None else out / DEFAULT_TRACE
         _out(trace.parent)  # a directory below --out is made with it
         bus = (*bus, trace)
-    metrics, code, _ = _one(args, sc, letter, out, bus)
+    metrics, code, _ = _one_here(args, sc, letter, out, bus)
     _print_indexes(letter, metrics, _planned_seconds(sc))
     print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'}"
           + ("" if bus is None else f", {bus[2]} (bus: {_bus_label(bus[0], args.mode)})"))
@@ -474,7 +493,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if bus is None and sc.faults:
         raise UsageError("the scenario's [[faults]] act on a bus run: drop --direct")
     if sc.faults:
-        _check_faults(sc, bus[1])
+        _check_faults(sc, bus[1], bus[0].bitrate)
     trace_name = DEFAULT_TRACE
     if args.trace is not None:
         if Path(args.trace).name != args.trace:
@@ -489,7 +508,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for letter in CONTROLLERS:
         sub = _out(out / letter)
         one_bus = None if bus is None else (*bus, sub / trace_name)
-        metrics, code, cols = _one(args, sc, letter, sub, one_bus)
+        metrics, code, cols = _one_here(args, sc, letter, sub, one_bus)
         worst = max(worst, code)
         if code == 130:  # Ctrl-C: stop the comparison, keep what was written
             status[letter] = "interrupted"
@@ -555,8 +574,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
     sc = _scenario(args)
     codec = _codec(args)
-    sc, faults = _fault_run(sc, codec, "robot")
     settings = _alone_on_the_bus(_bus_settings(args), "emulated robot")
+    sc, faults = _fault_run(sc, codec, "robot", settings.bitrate)
     if args.trace is not None:
         _check_trace_path(args.trace)
     bus = open_bus(settings)  # BusError: one line, before any trace file is made
@@ -572,8 +591,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
                                     on_ready=ready,
                                     setup=faults.setup_robot if faults else None))
     finally:
-        if trace is not None:
-            trace.close()
+        if trace is not None:  # a failure never replaces an earlier complete trace
+            trace.close(commit=sys.exc_info()[0] is None)
         bus.shutdown()
     print("emulated robot stopped" + (f"; wrote {args.trace}" if trace else ""),
           file=sys.stderr)
@@ -599,8 +618,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
     sc = _scenario(args, manoeuvre=True)
     letter = _check_controller(args.controller)
     codec = _codec(args)
-    sc, faults = _fault_run(sc, codec, "controller")
     settings = _alone_on_the_bus(_bus_settings(args), "controller")
+    sc, faults = _fault_run(sc, codec, "controller", settings.bitrate)
     if args.reset_world and "BENCH_RESET" not in {m.name for m in codec.db.messages}:
         raise UsageError("--reset-world needs the bench-only frame BENCH_RESET in the DBC "
                          "(the packaged granite.dbc has it)")
@@ -611,6 +630,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
     path = chosen if chosen is not None else (out / DEFAULT_TRACE if out else None)
     if path is not None:
         _out(path.parent)  # a directory below --out is made with it
+    from bench.outputs import earlier_run_files
+
+    earlier = earlier_run_files(out) if out is not None else set()
     bus = open_bus(settings)  # BusError: one line, before any trace file is made
     trace = open_trace(path, args.trace_channel, args.mode)
     log = Recorder(CONTROL_LOG_COLUMNS)
@@ -628,8 +650,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
         outcome.exit_code = 130
         outcome.reason = "interrupted (Ctrl-C or SIGTERM); drives stopped safely"
     finally:
-        if trace is not None:
-            trace.close()
+        if trace is not None:  # a failure never replaces an earlier complete trace
+            trace.close(commit=sys.exc_info()[0] is None)
         bus.shutdown()
     Ts = sc.control.Ts
     node = box.get("node")
@@ -655,6 +677,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
     if out is not None:
         log.write_csv(out / "timeseries.csv")
         write_json(out / "metrics.json", metrics)
+        from bench.outputs import remove_stale
+
+        remove_stale(earlier, [out / "timeseries.csv", out / "metrics.json", path])
     _tell(letter, metrics)
     if outcome.exit_code == 130:
         print("skidbench: interrupted; drives stopped safely", file=sys.stderr)
@@ -723,7 +748,7 @@ def cmd_openloop(args: argparse.Namespace) -> int:
 def cmd_params(args: argparse.Namespace) -> int:
     text = parameter_table()
     if args.out:
-        Path(args.out).write_text("# Parameters\n\nGenerated by `skidbench params`.\n\n" + text)
+        write_text(args.out, "# Parameters\n\nGenerated by `skidbench params`.\n\n" + text)
     else:
         print(text, end="")
     return 0
@@ -777,7 +802,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise UsageError(f"{trace}: {info['frames']} frames but no control cycle (needs SYNC "
                          "frames and at least two cycles with the controller's frames)")
     out = _out(args.out)
+    from bench.outputs import earlier_run_files, remove_stale
+
+    earlier = earlier_run_files(out)
     write_replay(out, metrics, series)
+    remove_stale(earlier, [out / "metrics.json", out / "timeseries.csv", trace])
     complete = metrics["complete"]
     if complete or args.accept_partial:
         print(format_text({"replay": metrics}))
@@ -803,11 +832,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from bench import sweep as sw
+    from bench.campaign.cli import sigterm_as_interrupt
+    from bench.campaign.progress import Progress
 
     plan = sw.plan(args.param, args.values, args.controllers.upper(), args.scenario,
                    args.set or [])
+    sw.check_size(plan)
     bus = _prepare_bus(args)
     out = _out(args.out)
+    loop = "direct loop" if bus is None else f"bus: {_bus_label(bus[0], args.mode)}"
+    definition = {"scenario": args.scenario, "set": list(args.set or []),
+                  "estimator": args.estimator, "loop": loop}
+    done = sw.resume(plan, out, definition) if args.resume else 0
 
     def runner(sc: Scenario, letter: str) -> dict:
         if bus is None:
@@ -827,11 +863,26 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             return {"error": res.outcome.reason}
         return res.metrics
 
-    show = _progress(args.quiet, f"sweep {args.param}")
-    progress = (lambda done, total: show(done, total)) if show is not None else None
-    sw.run(plan, runner, progress)
-    loop = "direct loop" if bus is None else f"bus: {_bus_label(bus[0], args.mode)}"
-    paths = sw.write(plan, out, loop)
+    total = len(plan.values) * len(plan.controllers)
+    bar = Progress(total, done, quiet=args.quiet, label=f"sweep {args.param}")
+
+    def progress(finished: int, planned: int) -> None:
+        sw.write_state(plan, out, definition)  # a crash or a signal loses no finished run
+        bar.update(1)
+
+    try:
+        with sigterm_as_interrupt():
+            sw.run(plan, runner, progress)
+    except KeyboardInterrupt:
+        bar.close()
+        sw.write_state(plan, out, definition)
+        sw.write_csv(plan, out)
+        print(f"skidbench: interrupted: {len(plan.results)} of {total} runs are in "
+              f"{out / 'sweep.json'} (\"complete\": false) and {out / 'sweep.csv'}; resume "
+              "with the same command and --resume", file=sys.stderr)
+        return 130
+    bar.close()
+    paths = sw.write(plan, out, loop, definition)
     print(sw.format_summary(plan))
     failed = [f"{plan.label(i)}/{c}: {m['error']}" for (i, c), m in plan.results.items()
               if "error" in m]
@@ -896,6 +947,9 @@ def add_sweep(sub: Subparsers) -> None:
                    help="values in TOML syntax, e.g. 0.5 0.7 0.9 or [0.9,0.1,0.9,0.9]")
     p.add_argument("--controllers", default="ABCD", metavar="LETTERS",
                    help="controllers to run (default ABCD)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted sweep in DIR (the same options): run only "
+                        "the runs its sweep.json does not hold")
     _add_direct_arg(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
 
