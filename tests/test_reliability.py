@@ -405,10 +405,10 @@ def test_a_result_directory_holds_one_runs_files(tmp_path) -> None:
     assert _names(out) == {"metrics.json", "timeseries.csv", "trace.log"}
     source = tmp_path / "source.log"
     source.write_bytes((out / "trace.log").read_bytes())
-    assert main(["replay", str(source), "--quiet", "--out", str(out)]) == 0
+    assert main(["replay", str(source), "--quiet", *SHORT, "--out", str(out)]) == 0
     assert _names(out) == {"metrics.json", "timeseries.csv"}
     assert main(bus) == 0
-    assert main(["replay", str(out / "trace.log"), "--quiet", "--out", str(out)]) == 0
+    assert main(["replay", str(out / "trace.log"), "--quiet", *SHORT, "--out", str(out)]) == 0
     assert _names(out) == {"metrics.json", "timeseries.csv", "trace.log"}  # its input stays
 
 
