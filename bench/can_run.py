@@ -28,7 +28,13 @@ from bench.scenario import Scenario
 from bench.simulate import run_steps
 from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
 from canbus.busload import database_bitrate
-from canbus.interfaces import DEFAULT_CHANNELS, BusSettings, check_interface, open_bus
+from canbus.interfaces import (
+    DEFAULT_CHANNELS,
+    BusSettings,
+    check_interface,
+    lockstep_options,
+    open_bus,
+)
 from canbus.port import UNREADABLE, CanPort
 from canbus.trace import SIM_EPOCH, TraceWriter
 from controllers.estimator import Estimator, IdealEstimator
@@ -325,7 +331,7 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
     with contextlib.ExitStack() as stack:
         buses = []
         for _ in range(2):
-            bus = open_bus(settings)
+            bus = open_bus(settings, **(lockstep_options(settings) if mode == "lockstep" else {}))
             stack.callback(bus.shutdown)
             buses.append(bus)
         trace = open_trace(trace_path, trace_channel, mode)

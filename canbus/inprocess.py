@@ -6,17 +6,25 @@ channel="x")`` and every tool that takes an interface name opens it. Buses on
 one named channel in one process see each other's frames (their own too when
 ``receive_own_messages=True``), in order, never lost.
 
-What makes it fast, and the contract that comes with it: a frame is handed to
-every receiver as the very ``can.Message`` the sender passed to ``send``: no
-copy, no new timestamp (python-can's ``virtual`` bus deep-copies the message
-for each receiver, about 10 us a frame a receiver). Frames are therefore
-immutable by contract: a sender must not change a message after sending it,
-and a receiver must not change a message it received. Timestamps, channel and
-``is_rx`` are what the sender set.
+It behaves as python-can's buses do (python-can's own bus tests pass on it):
 
-``recv`` blocks with a timeout like any bus (threads may send and receive);
-``recv(0)`` on an empty queue returns at once. The bus has no file descriptor:
-asyncio users poll it (as ``canbus.port.CanPort`` does).
+- every receiver gets its own ``can.Message``: the sender's fields, its own
+  copy of the data, ``channel`` the channel's name, ``is_rx`` False only on
+  the sender's own echo. The copy is made slot by slot (about 0.4 us a frame a
+  receiver; python-can's ``virtual`` bus deep-copies, about 10 us);
+- timestamps: a frame keeps the timestamp its sender gave; one sent without a
+  timestamp (0.0) is stamped with the time of reception (``time.time()``), as
+  every python-can bus stamps what it receives. A bus opened with
+  ``lockstep=True`` (the bench's lockstep runs) keeps 0.0 too: there the
+  sender's timestamp is simulated time, and the lockstep clock starts at 0 s;
+- ``recv`` and ``send`` after ``shutdown`` raise ``can.CanOperationError``; a
+  bus nobody refers to any more leaves its channel (python-can's ``__del__``
+  shuts it down), so it does not keep queueing frames;
+- ``recv`` blocks with a timeout like any bus (threads may send and
+  receive); ``recv(0)`` on an empty queue returns at once. The bus has no file
+  descriptor: asyncio users poll it (as ``canbus.port.CanPort`` does);
+- ``can.detect_available_configs(["skidbench"])`` lists the channels that
+  have a bus in this process.
 """
 
 from __future__ import annotations
@@ -34,51 +42,93 @@ INTERFACE = "skidbench"
 
 DEFAULT_CHANNEL = "skidbench"
 
-_channels: dict[Any, list[InProcessBus]] = {}
+_Message = can.Message
+_new_object = object.__new__
+
+
+class _Inbox:
+    """One bus's receiving side: what its peers append to (it holds no reference to the bus,
+    so a bus nobody uses can be collected and leave its channel)."""
+
+    __slots__ = ("keep_zero", "own", "queue", "ready", "receivers", "waiting")
+
+    def __init__(self, own: bool, keep_zero: bool) -> None:
+        self.queue: deque[can.Message] = deque()
+        self.ready = threading.Condition(threading.Lock())
+        self.waiting = 0
+        self.own = own
+        self.keep_zero = keep_zero
+        self.receivers: tuple[_Inbox, ...] = ()
+
+
+_channels: dict[Any, list[_Inbox]] = {}
 _channels_lock = threading.Lock()
 
 
+def _refresh(inboxes: list[_Inbox]) -> None:
+    """Recompute every inbox's receiver list on a channel (a bus joined or left; under the lock)."""
+    for inbox in inboxes:
+        inbox.receivers = tuple(i for i in inboxes if i is not inbox or inbox.own)
+
+
 class InProcessBus(can.BusABC):
-    """One node's handle on a named in-process channel (frames shared, never copied)."""
+    """One node's handle on a named in-process channel."""
 
     def __init__(self, channel: Any = DEFAULT_CHANNEL, *, receive_own_messages: bool = False,
                  bitrate: int | None = None, can_filters: CanFilters | None = None,
-                 **kwargs: object) -> None:
-        """``bitrate`` is recorded (``self.bitrate``), not enforced: frames take no wire time."""
+                 lockstep: bool = False, **kwargs: object) -> None:
+        """``bitrate`` is recorded (``self.bitrate``), not enforced: frames take no wire time.
+
+        ``lockstep``: frames received keep a 0.0 timestamp (simulated time) instead of
+        being stamped with the time of reception.
+        """
         self.channel_id = DEFAULT_CHANNEL if channel is None else channel
         self.channel_info = f"in-process channel {self.channel_id!r}"
         self.receive_own_messages = receive_own_messages
         self.bitrate = bitrate
-        self._queue: deque[can.Message] = deque()
-        self._ready = threading.Condition(threading.Lock())
-        self._waiting = 0
+        self.lockstep = lockstep
         self._open = True
-        self._receivers: tuple[InProcessBus, ...] = ()
+        self._inbox = inbox = _Inbox(receive_own_messages, lockstep)
+        self._queue = inbox.queue
         with _channels_lock:
-            self._peers = _channels.setdefault(self.channel_id, [])
-            self._peers.append(self)
-            self._refresh_receivers()
+            peers = _channels.setdefault(self.channel_id, [])
+            peers.append(inbox)
+            _refresh(peers)
         super().__init__(channel=self.channel_id, can_filters=can_filters, **kwargs)
-
-    def _refresh_receivers(self) -> None:
-        """Recompute every peer's receiver list (a bus joined or left; under the lock)."""
-        for bus in self._peers:
-            bus._receivers = tuple(b for b in self._peers
-                                   if b is not bus or bus.receive_own_messages)
 
     def _check_open(self) -> None:
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Queue ``msg`` itself for every other bus on the channel (no copy)."""
+        """Queue a copy of ``msg`` for every other bus on the channel (and this one's own)."""
         if not self._open:
             self._check_open()
-        for bus in self._receivers:
-            bus._queue.append(msg)
-            if bus._waiting:
-                with bus._ready:
-                    bus._ready.notify_all()
+        stamp = msg.timestamp
+        now = stamp or time.time()
+        arbitration_id, data, dlc = msg.arbitration_id, msg.data, msg.dlc
+        extended, remote, error = msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame
+        fd, brs, esi = msg.is_fd, msg.bitrate_switch, msg.error_state_indicator
+        channel = self.channel_id
+        mine = self._inbox
+        for inbox in mine.receivers:
+            copy = _new_object(_Message)
+            copy.timestamp = stamp if inbox.keep_zero else now
+            copy.arbitration_id = arbitration_id
+            copy.is_extended_id = extended
+            copy.is_remote_frame = remote
+            copy.is_error_frame = error
+            copy.channel = channel
+            copy.is_fd = fd
+            copy.is_rx = inbox is not mine
+            copy.bitrate_switch = brs
+            copy.error_state_indicator = esi
+            copy.data = bytearray(data)
+            copy.dlc = dlc
+            inbox.queue.append(copy)
+            if inbox.waiting:
+                with inbox.ready:
+                    inbox.ready.notify_all()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next frame (filters applied), waiting up to ``timeout`` s (None: forever).
@@ -103,46 +153,52 @@ class InProcessBus(can.BusABC):
 
     def channel_idle(self) -> bool:
         """No frame waits in any bus on this channel (every frame sent has been read)."""
-        return not any(bus._queue for bus in self._peers)
+        return not any(inbox.queue for inbox in _channels.get(self.channel_id, ()))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_open()
-        queue = self._queue
+        inbox = self._inbox
+        queue = inbox.queue
         if queue:
             return queue.popleft(), False
         if timeout is not None and timeout <= 0:
             return None, False
         deadline = None if timeout is None else time.monotonic() + timeout
-        with self._ready:
-            self._waiting += 1
+        with inbox.ready:
+            inbox.waiting += 1
             try:
                 while not queue:
                     remaining = None if deadline is None else deadline - time.monotonic()
                     if remaining is not None and remaining <= 0:
                         return None, False
-                    self._ready.wait(remaining)
-                    if not self._open:
+                    inbox.ready.wait(remaining)
+                    if not self._open:  # shut down while waiting: nothing came
                         return None, False
             finally:
-                self._waiting -= 1
+                inbox.waiting -= 1
         return queue.popleft(), False
 
     def shutdown(self) -> None:
         """Leave the channel (queued frames are dropped); safe to call twice."""
-        if self._open:
+        if getattr(self, "_open", False):
             self._open = False
+            inbox = self._inbox
             with _channels_lock:
-                self._peers.remove(self)
-                if not self._peers:
-                    del _channels[self.channel_id]
-                self._refresh_receivers()
-            with self._ready:
-                self._ready.notify_all()
+                peers = _channels.get(self.channel_id, [])
+                if inbox in peers:
+                    peers.remove(inbox)
+                if not peers:
+                    _channels.pop(self.channel_id, None)
+                _refresh(peers)
+                inbox.receivers = ()
+            inbox.queue.clear()
+            with inbox.ready:
+                inbox.ready.notify_all()
         super().shutdown()
 
     @staticmethod
     def _detect_available_configs() -> list[AutoDetectedConfig]:
-        """The channels in use in this process."""
+        """The channels with a bus on them in this process."""
         with _channels_lock:
             names = list(_channels)
         return [{"interface": INTERFACE, "channel": name} for name in names]

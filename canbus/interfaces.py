@@ -42,6 +42,10 @@ ECHOING = frozenset({"udp_multicast"})
 """Interfaces that hand a node its own frames back."""
 IN_PROCESS = frozenset({"virtual", FAST_INTERFACE})
 """Interfaces whose buses only exist inside this process."""
+LOCKSTEP_OPTION = frozenset({FAST_INTERFACE, LOCAL_INTERFACE})
+"""Interfaces that take ``lockstep=True``: a frame's 0.0 timestamp is then simulated time
+and kept (otherwise a frame sent without a timestamp gets the time of reception)."""
+
 
 
 class BusError(Exception):
@@ -90,6 +94,11 @@ class BusSettings:
     def with_channel(self, channel: Any) -> BusSettings:
         """The same settings on another channel."""
         return BusSettings(self.interface, channel, self.bitrate, dict(self.options))
+
+
+def lockstep_options(settings: BusSettings) -> dict[str, Any]:
+    """What to open a lockstep run's bus with: the bench's interfaces keep 0.0 timestamps."""
+    return {"lockstep": True} if settings.interface in LOCKSTEP_OPTION else {}
 
 
 def _configured_interface(config_file: str | Path | None) -> tuple[str | None, str]:

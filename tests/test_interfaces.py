@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import threading
 import time
@@ -169,20 +170,99 @@ def test_cli_bad_bitrate_and_config_are_exit_2(tmp_path, capsys) -> None:
 
 
 # ------------------------------------------------------------- the in-process bus
-def test_in_process_channels_share_frames_without_copies() -> None:
-    a, b, c = (InProcessBus("share") for _ in range(3))
+def test_in_process_receivers_get_their_own_message_named_by_the_channel() -> None:
+    a = InProcessBus("share", receive_own_messages=True)
+    b, c = InProcessBus("share"), InProcessBus("share")
     other = InProcessBus("elsewhere")
     try:
-        msg = can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False)
+        msg = can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False,
+                          timestamp=12.5)
         a.send(msg)
-        assert b.recv(0) is msg and c.recv(0) is msg  # the very object: no copy
-        assert a.recv(0) is None  # not its own
+        msg.data[0] = 0xFF  # the sender reuses its message: what was sent stays sent
+        got = [bus.recv(0) for bus in (a, b, c)]
+        assert len({id(m) for m in got} | {id(msg)}) == 4  # each its own message
+        assert len({id(m.data) for m in got}) == 3  # and its own data
+        for m in got:
+            assert (m.arbitration_id, bytes(m.data), m.timestamp) == (0x181, b"\x01\x02", 12.5)
+            assert m.channel == "share"
+        assert [m.is_rx for m in got] == [False, True, True]  # a's is its own echo
+        got[1].data[1] = 0x77
+        assert bytes(got[2].data) == b"\x01\x02"  # a receiver changes only its own
         assert other.recv(0) is None  # channels are separate
         b.send(can.Message(arbitration_id=1))
         assert a.recv(0).arbitration_id == 1 and c.recv(0).arbitration_id == 1
     finally:
         for bus in (a, b, c, other):
             bus.shutdown()
+
+
+def test_in_process_frames_without_a_timestamp_get_the_reception_time() -> None:
+    a, b = InProcessBus("stamps"), InProcessBus("stamps")
+    locked = InProcessBus("stamps", lockstep=True)
+    try:
+        before = time.time()
+        a.send(can.Message(arbitration_id=2))  # no timestamp: 0.0
+        after = time.time()
+        assert before <= b.recv(0).timestamp <= after
+        assert locked.recv(0).timestamp == 0.0  # lockstep: simulated time starts at 0 s
+        a.send(can.Message(arbitration_id=3, timestamp=4.25))
+        assert b.recv(0).timestamp == 4.25 and locked.recv(0).timestamp == 4.25
+    finally:
+        for bus in (a, b, locked):
+            bus.shutdown()
+
+
+def test_in_process_send_periodic_with_a_modifier_does_not_change_received_frames() -> None:
+    a, b = InProcessBus("cyclic"), InProcessBus("cyclic")
+
+    def bump(msg: can.Message) -> None:
+        msg.data[0] = (msg.data[0] + 1) % 256
+
+    try:
+        task = a.send_periodic(can.Message(arbitration_id=0x123, data=[0] * 8), 0.002,
+                               modifier_callback=bump)
+        got = [b.recv(5.0) for _ in range(6)]
+        task.stop()
+        assert [m.data[0] for m in got] == [1, 2, 3, 4, 5, 6]
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_in_process_closed_and_forgotten_buses() -> None:
+    """recv after shutdown raises; a bus nobody holds leaves its channel (no queue grows)."""
+    a, b = InProcessBus("closing"), InProcessBus("closing")
+    a.send(can.Message(arbitration_id=5))
+    b.shutdown()
+    with pytest.raises(can.CanOperationError):
+        b.recv(0)
+    with pytest.raises(can.CanOperationError):
+        b.recv(0.01)
+    forgotten = InProcessBus("closing")
+    inbox = forgotten._inbox
+    del forgotten
+    gc.collect()
+    for _ in range(100):
+        a.send(can.Message(arbitration_id=6))
+    assert not inbox.queue and inbox not in a._inbox.receivers
+    a.shutdown()
+    assert {"interface": "skidbench", "channel": "closing"} not in \
+        InProcessBus._detect_available_configs()
+
+
+def test_detect_available_configs_lists_the_channels_that_exist(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    buses = [InProcessBus("found-here"), can.Bus(interface="skidbench-unix", channel="found")]
+    try:
+        configs = can.detect_available_configs(["skidbench", "skidbench-unix"])
+        assert {"interface": "skidbench", "channel": "found-here"} in configs
+        assert {"interface": "skidbench-unix", "channel": "found"} in configs
+    finally:
+        for bus in buses:
+            bus.shutdown()
+    configs = can.detect_available_configs(["skidbench", "skidbench-unix"])
+    assert {"interface": "skidbench", "channel": "found-here"} not in configs
+    assert {"interface": "skidbench-unix", "channel": "found"} not in configs
 
 
 def test_in_process_receive_own_filters_order_and_shutdown() -> None:
