@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 import socket
 import stat
 import subprocess
 import sys
+import threading
+import time
 
 import can
+import cantools.logreader
 import pytest
 
 from canbus.interfaces import available_interfaces
+from canbus.tracereader import read_trace
 from canbus.unixbus import UnixBus, channel_dir
 
 
@@ -134,3 +139,119 @@ def test_a_malformed_packet_is_a_can_error_and_a_long_path_is_refused(chan, tmp_
         bus.shutdown()
     with pytest.raises(can.CanInitializationError, match="longer than the 107 bytes"):
         UnixBus(str(tmp_path / ("x" * 120)))
+
+
+def test_received_frames_carry_the_channel_name_and_the_reception_time(tmp_path,
+                                                                       monkeypatch) -> None:
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    a, b = UnixBus("bench"), UnixBus("bench")
+    locked = UnixBus("bench", lockstep=True)
+    try:
+        before = time.time()
+        a.send(_msg(0x181, b"\x01"))  # no timestamp: 0.0
+        m = b.recv(2.0)
+        assert before <= m.timestamp <= time.time()
+        assert m.channel == "bench" and m.is_rx
+        assert locked.recv(2.0).timestamp == 0.0  # lockstep: simulated time starts at 0 s
+    finally:
+        for bus in (a, b, locked):
+            bus.shutdown()
+    path = str(tmp_path / "by-path")
+    a, b = UnixBus(path), UnixBus(path)
+    try:
+        a.send(_msg(0x182, timestamp=3.5))
+        m = b.recv(2.0)
+        assert m.channel == path and m.timestamp == 3.5
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_a_logged_trace_reads_back_in_python_can_cantools_and_the_bench(tmp_path,
+                                                                       monkeypatch) -> None:
+    """What ``python -m can.logger -i skidbench-unix`` writes: one token per channel."""
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    a, b = UnixBus("logged"), UnixBus("logged")
+    trace = tmp_path / "t.log"
+    try:
+        with can.Logger(str(trace)) as log:
+            for i in range(3):
+                a.send(_msg(0x200 + i, bytes([i, 1])))
+                log(b.recv(2.0))
+    finally:
+        a.shutdown()
+        b.shutdown()
+    back = list(can.LogReader(str(trace)))
+    assert [(m.arbitration_id, bytes(m.data), m.channel) for m in back] == [
+        (0x200 + i, bytes([i, 1]), "logged") for i in range(3)]
+    parsed = [cantools.logreader.Parser().parse(line) for line in trace.read_text().splitlines()]
+    assert [(f.frame_id, f.channel) for f in parsed] == [(0x200 + i, "logged") for i in range(3)]
+    records = list(read_trace(trace))
+    assert [r.message.arbitration_id for r in records if r.message is not None] == \
+        [0x200, 0x201, 0x202]
+
+
+def test_an_own_echo_reaches_a_recv_blocked_in_another_thread(chan) -> None:
+    bus = UnixBus(chan, receive_own_messages=True)
+    got: list[can.Message | None] = []
+    try:
+        reader = threading.Thread(target=lambda: got.append(bus.recv(5.0)))
+        reader.start()
+        time.sleep(0.1)  # the reader is blocked in recv
+        bus.send(_msg(0x123, b"me"))
+        reader.join(6.0)
+        assert got and got[0] is not None and bytes(got[0].data) == b"me"
+        assert not got[0].is_rx  # its own echo
+    finally:
+        bus.shutdown()
+
+
+def test_an_asyncio_notifier_sees_own_messages(chan) -> None:
+    async def run() -> can.Message:
+        with UnixBus(chan, receive_own_messages=True) as bus:
+            reader = can.AsyncBufferedReader()
+            notifier = can.Notifier(bus, [reader], 0.1, loop=asyncio.get_running_loop())
+            try:
+                bus.send(_msg(0x124, b"loop"))
+                return await asyncio.wait_for(reader.get_message(), 2.0)
+            finally:
+                notifier.stop()
+
+    assert bytes(asyncio.run(run()).data) == b"loop"
+
+
+def test_a_channel_with_a_slash_is_an_absolute_path_under_a_private_parent(
+        tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    for relative in ("sub/bus", "./bus"):
+        with pytest.raises(can.CanInitializationError, match="relative path"):
+            UnixBus(relative)
+    assert list(tmp_path.iterdir()) == []  # nothing created in the working directory
+    with pytest.raises(can.CanInitializationError, match=r"parent directory .* does not exist"):
+        UnixBus(str(tmp_path / "missing" / "bus"))
+    assert not (tmp_path / "missing").exists()  # parents are not created
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o755)
+    with pytest.raises(can.CanInitializationError,
+                       match=r"channel parent directory .* open to group or others"):
+        UnixBus(str(shared / "bus"))
+    assert not (shared / "bus").exists()
+    bus = UnixBus(str(tmp_path / "bus"))  # tmp_path is private (0700)
+    bus.shutdown()
+
+
+def test_detect_available_configs_skips_a_channel_whose_buses_died(tmp_path,
+                                                                    monkeypatch) -> None:
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    live = UnixBus("live")
+    dead_dir = tmp_path / "skidbench-can" / "dead"
+    dead_dir.mkdir(mode=0o700)
+    dead = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    dead.bind(str(dead_dir / "99999999.1.sock"))
+    dead.close()  # its file stays: a process that was killed
+    try:
+        assert UnixBus._detect_available_configs() == [
+            {"interface": "skidbench-unix", "channel": "live"}]
+    finally:
+        live.shutdown()
