@@ -25,6 +25,7 @@ first session on a fresh plant did.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -50,6 +51,8 @@ RECORD_LENGTH = 1 + N_RECORDED
 """A record row: the SYNC index, then the plant columns (bench.timeseries.PLANT_COLUMNS)."""
 
 _SYNC = dbc.SYNC
+_NODE_IDS = {name: node for node, name in dbc.NODE_NAMES.items()}
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -323,6 +326,12 @@ class RobotNode:
     The port hands over undecoded what the devices unpack themselves
     (``EmulatedRobot.raw_messages``) and the controller's messages the robot
     ignores (``ignored``: CTRL_DESIRED, CTRL_ESTIMATE): nobody reads their signals.
+
+    A frame on one of the robot's own IDs that it did not send (a second plant
+    on the channel, a trace replayed onto the bus with ``python -m can.player``)
+    is ignored and counted by the port (``foreign_frames``); the first one is
+    reported once (``second_producer``, logged as a warning), naming the ID and
+    the node.
     """
 
     def __init__(self, robot: EmulatedRobot, port: CanPort) -> None:
@@ -341,6 +350,9 @@ class RobotNode:
         """What stopped the robot while the controller's port had it answer (``serve``)."""
         self._watchdog = 0.0 if robot.clock is not None else robot.options.watchdog
         self._last_sync = time.monotonic()
+        self.second_producer: str | None = None
+        """The report of the first frame on an own ID from another producer (made once)."""
+        self._foreign_seen = 0
         port.claim(own)
 
     async def run(self) -> None:
@@ -398,8 +410,13 @@ class RobotNode:
             self._send(out)
 
     def _idle(self) -> None:
-        """Nothing queued: flush the trace; real time: tick; lockstep: the watchdog."""
+        """Nothing queued: flush the trace; real time: tick; lockstep: the watchdog.
+
+        Also the report of a second producer of the robot's IDs, the first time.
+        """
         robot = self.robot
+        if self.port.foreign_total != self._foreign_seen:
+            self._check_second_producer()
         trace = self.port.trace
         if trace is not None:
             trace.flush()
@@ -409,6 +426,26 @@ class RobotNode:
               and robot.any_enabled):
             self.watchdog_trips += 1
             self._send(robot.controller_lost())
+
+    def _check_second_producer(self) -> None:
+        """Report (once) the first frame on an own ID that this robot did not send."""
+        port = self.port
+        new = port.foreign_total - self._foreign_seen
+        self._foreign_seen = port.foreign_total
+        if self.second_producer is not None or not port.foreign_frames:
+            return
+        ff = port.foreign_frames[-min(new, len(port.foreign_frames))]  # the first of them
+        try:
+            sender = port.codec.db.get_message_by_frame_id(ff.frame_id).senders[0]
+        except (KeyError, IndexError):
+            sender = "?"
+        node = _NODE_IDS.get(sender)
+        who = f"node {node} ({sender})" if node is not None else sender
+        self.second_producer = (
+            f"another producer of {who} is on this bus: frame 0x{ff.frame_id:03X} "
+            f"({ff.name or 'frame'}) came from elsewhere (a second plant on this channel, or "
+            "a trace replayed onto it); its frames are ignored, counted as foreign frames")
+        _log.warning("emulated robot: %s", self.second_producer)
 
     def _send(self, frames: list[Frame | RawFrame]) -> None:
         """Send frames; a bus that refuses (bus-off) loses them: counted, the robot goes on."""

@@ -77,6 +77,7 @@ from dbc import (
     IMU_ACCEL,
     IMU_GYRO,
     NMT,
+    NODE_NAMES,
     REF_POSE,
     REF_VELOCITY,
     SYNC,
@@ -220,6 +221,8 @@ class _DriveView:
     seen_pdo: bool = False
     status_seq: int = 0  # frame sequence number of the last TPDO1
     status_cycle: int = -1  # SYNC index of the cycle it came in
+    running: bool = False  # a boot-up or heartbeat heard (since the last expected boot-up)
+    boot_expected: bool = False  # BENCH_RESET sent: one boot-up is due, old heartbeats are not
 
 
 class ControllerNode:
@@ -257,6 +260,7 @@ class ControllerNode:
         self._seq = 0  # frames handled so far (orders an EMCY against a statusword)
         self._emcy: dict[int, tuple[int, int, int]] = {}  # drive -> (code, seq, SYNC index)
         self._foreign_seen = 0
+        self._second_producer: str | None = None  # a boot-up from a drive already running
         self._missing: set[str] = set()  # drive PDOs missing at the last compute point
         self._clock: SyncClock | None = None
         self._sync_event: asyncio.Event | None = None
@@ -344,8 +348,21 @@ class ControllerNode:
         return on_tpdo2
 
     def _on_heartbeat(self, d: _DriveView, s: Mapping[str, float]) -> None:
-        d.nmt = int(s["NMT_State"])
+        d.nmt = nmt = int(s["NMT_State"])
         d.last_heartbeat = self.sync_time
+        if nmt == 0:  # a boot-up
+            if d.boot_expected:
+                d.boot_expected = False
+            elif d.running and self._second_producer is None:
+                n = d.node
+                self._second_producer = (
+                    f"node {n} ({NODE_NAMES.get(n, n)}) sent a boot-up although it was running "
+                    f"and not reset: a second producer of node {n}'s IDs is on this bus "
+                    "(another plant on this channel, or a replayed trace), or the drive "
+                    "restarted")
+            d.running = True
+        elif not d.boot_expected:
+            d.running = True
 
     def _on_emcy(self, n: int, s: Mapping[str, float]) -> None:
         code = int(s["ErrorCode"])
@@ -463,7 +480,10 @@ class ControllerNode:
                 f"an ID collision (another controller?) or a forged frame{many}")
 
     def _check_foreign(self, starting: bool = False) -> None:
-        """Stop (or refuse to start) on frames on own IDs this controller did not send."""
+        """Stop (or refuse to start) on frames on own IDs this controller did not send,
+        and on a second producer of a drive's node ID (a boot-up from a drive running)."""
+        if self._second_producer is not None:
+            raise StopRun(("refusing to start: " if starting else "") + self._second_producer)
         total = self.port.foreign_total
         if total == self._foreign_seen:
             return
@@ -705,6 +725,12 @@ class ControllerNode:
             if BENCH_RESET not in {m.name for m in self.port.codec.db.messages}:
                 raise StopRun(f"resetting the emulated world needs the bench-only frame "
                               f"{BENCH_RESET} in the DBC")
+            f = self.port.recv_nowait()  # what came before the reset: the old world's
+            while f is not None:
+                self._handle_quietly(f)
+                f = self.port.recv_nowait()
+            for d in self.drives.values():  # one boot-up each is due now, and only one
+                d.boot_expected = True
             self.port.send(BENCH_RESET, {"ResetCommand": 1})
             wait *= 3
         deadline = time.monotonic() + wait
@@ -733,6 +759,7 @@ class ControllerNode:
                 rpdo_timeout=cfg.drive_rpdo_timeout_periods * cfg.Ts, timeout=cfg.sdo_timeout,
                 on_frame=self._handle_quietly, identities=self.outcome.identities)
         except ConfigurationError as exc:
+            self._check_foreign(starting=True)  # two plants answering: say so, not the SDO
             raise StopRun(str(exc)) from None
         self.outcome.configured = True
 

@@ -109,6 +109,47 @@ def _session(tmp_path, name: str, *extra: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=120)
 
 
+def test_two_plants_on_one_channel_are_reported_by_the_new_plant_and_the_controller(
+        tmp_path) -> None:
+    """A plant started twice on one skidbench-unix channel: the controller does not fail on
+    the doubled SDO answers; it refuses to start and names the node, and so does the plant."""
+    logs = [tmp_path / f"plant{i}.err" for i in range(2)]
+    plants = []
+    try:
+        for log in logs:
+            with log.open("w") as err:
+                plants.append(subprocess.Popen(
+                    CLI + ["plant", *_local(tmp_path), "--mode", "lockstep", *SHORT],
+                    stdout=subprocess.DEVNULL, stderr=err, text=True))
+            _wait_for_text(log, "emulated robot on", plants[-1])
+        ctrl = _session(tmp_path, "twice", "--reset-world")
+        for log, plant in zip(logs, plants, strict=True):
+            _wait_for_text(log, "emulated robot: another producer of node ", plant)
+    finally:
+        for plant in plants:
+            plant.send_signal(signal.SIGTERM)
+            plant.communicate(timeout=30)
+    errs = [log.read_text() for log in logs]
+    assert ctrl.returncode == 1, ctrl.stderr
+    assert "Unknown SDO command" not in ctrl.stderr
+    assert "refusing to start: node " in ctrl.stderr
+    assert "sent a boot-up although it was running and not reset: a second producer of " \
+        "node" in ctrl.stderr
+    for err in errs:  # the new plant hears the first one's boot-ups, and the other way round
+        assert err.count("emulated robot: another producer of node ") == 1, err
+
+
+def _wait_for_text(path, text: str, proc: subprocess.Popen, timeout: float = 30.0) -> None:
+    """Block until the file a process writes its stderr to holds ``text``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in path.read_text():
+            return
+        assert proc.poll() is None, path.read_text()
+        time.sleep(0.05)
+    raise AssertionError(f"no {text!r} in {path.name} in {timeout:g} s:\n{path.read_text()}")
+
+
 def test_a_session_after_a_killed_one_gives_the_same_indexes_as_the_first(tmp_path) -> None:
     """SIGKILL of the controller mid-motion (two processes, lockstep): the drives fault on
     the watchdog (EMCY 0x8130, 0 V); the next session does not go on with that motion: it

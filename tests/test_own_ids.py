@@ -201,3 +201,54 @@ def test_metrics_json_lists_foreign_and_malformed_frames(tmp_path, monkeypatch) 
     assert m["bus_stats"]["foreign_frames"] == {"0x201 RPDO1_1": 1}
     assert m["bus_stats"]["malformed_frames"] == {"0x7AB": {"unknown ID": 1}}
     assert m["complete"] is False and "0x201" in m["reason"]
+
+
+def _capture_robot(setup):
+    """``setup``, keeping the robot node for the test."""
+    box: dict = {}
+
+    def wrapped(robot_node, node) -> None:
+        box["robot"] = robot_node
+        setup(robot_node, node)
+
+    return wrapped, box
+
+
+def test_a_trace_replayed_onto_the_robots_ids_is_reported_by_the_plant_once(tiny,
+                                                                            caplog) -> None:
+    """What ``python -m can.player`` of a bench trace does to a live plant: its TPDOs twice."""
+    settings = BusSettings("skidbench", "own-replay")
+    tpdo = dbc.frame_id(dbc.drive_frame_name("TPDO1", 2))
+    replayed = [_frame(tpdo, bytes(8))] * 300 + [_frame(0x702, b"\x05")] * 3
+    setup, opened = _inject(settings, 40, replayed)
+    setup, box = _capture_robot(setup)
+    caplog.set_level("WARNING", logger="bench.robot")
+    try:
+        run_on_bus(tiny, "A", interface=settings, setup=setup)
+    finally:
+        for bus in opened:
+            bus.shutdown()
+    report = box["robot"].second_producer
+    assert report is not None and "node 2 (DRIVE2)" in report and f"0x{tpdo:03X}" in report
+    warnings = [r for r in caplog.records if r.name == "bench.robot"]
+    assert len(warnings) == 1 and report in warnings[0].getMessage()  # once, for 303 frames
+    assert box["robot"].port.stats.foreign[tpdo] == 300
+
+
+def test_a_boot_up_of_a_running_drive_is_a_second_producer_for_both_nodes(tiny) -> None:
+    """A second plant on the channel boots: the controller stops naming the node, and the
+    plant reports the other producer of its IDs."""
+    settings = BusSettings("skidbench", "own-boot")
+    setup, opened = _inject(settings, 40, [_frame(0x703, b"\x00")])
+    setup, box = _capture_robot(setup)
+    try:
+        res = run_on_bus(tiny, "A", interface=settings, setup=setup)
+    finally:
+        for bus in opened:
+            bus.shutdown()
+    assert res.outcome.exit_code == 1
+    assert res.outcome.reason.startswith("node 3 (DRIVE3) sent a boot-up although it was "
+                                         "running and not reset: a second producer of node 3")
+    assert 40 <= res.outcome.cycles <= 42
+    report = box["robot"].second_producer
+    assert report is not None and "node 3 (DRIVE3)" in report and "0x703" in report
