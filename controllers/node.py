@@ -223,6 +223,7 @@ class _DriveView:
     status_cycle: int = -1  # SYNC index of the cycle it came in
     running: bool = False  # a boot-up or heartbeat heard (since the last expected boot-up)
     boot_expected: bool = False  # BENCH_RESET sent: one boot-up is due, old heartbeats are not
+    boot_seq: int = -1  # frame sequence number of its last boot-up
 
 
 class ControllerNode:
@@ -351,8 +352,11 @@ class ControllerNode:
         d.nmt = nmt = int(s["NMT_State"])
         d.last_heartbeat = self.sync_time
         if nmt == 0:  # a boot-up
+            seq, d.boot_seq = d.boot_seq, self._seq
             if d.boot_expected:
                 d.boot_expected = False
+            elif seq == self._seq - 1:
+                pass  # the same boot-up again at once: a frame received twice, not a producer
             elif d.running and self._second_producer is None:
                 n = d.node
                 self._second_producer = (
