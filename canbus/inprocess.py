@@ -10,13 +10,18 @@ It behaves as python-can's buses do (python-can's own bus tests pass on it):
 
 - every receiver gets its own ``can.Message``: the sender's fields, its own
   copy of the data, ``channel`` the channel's name, ``is_rx`` False only on
-  the sender's own echo. The copy is made slot by slot (about 0.4 us a frame a
+  the sender's own echo. The copy is made slot by slot (about 0.9 us a frame a
   receiver; python-can's ``virtual`` bus deep-copies, about 10 us);
 - timestamps: a frame keeps the timestamp its sender gave; one sent without a
   timestamp (0.0) is stamped with the time of reception (``time.time()``), as
   every python-can bus stamps what it receives. A bus opened with
   ``lockstep=True`` (the bench's lockstep runs) keeps 0.0 too: there the
   sender's timestamp is simulated time, and the lockstep clock starts at 0 s;
+- the one exception to the copies: from one ``lockstep=True`` bus to another
+  (the bench's own ports in a lockstep run, which build a fresh message for
+  every frame they send and never change one they receive) the frame is handed
+  over as it was sent (its ``channel`` and ``is_rx`` as the sending port set
+  them), the hot path of every lockstep cycle;
 - ``recv`` and ``send`` after ``shutdown`` raise ``can.CanOperationError``; a
   bus nobody refers to any more leaves its channel (python-can's ``__del__``
   shuts it down), so it does not keep queueing frames;
@@ -50,14 +55,14 @@ class _Inbox:
     """One bus's receiving side: what its peers append to (it holds no reference to the bus,
     so a bus nobody uses can be collected and leave its channel)."""
 
-    __slots__ = ("keep_zero", "own", "queue", "ready", "receivers", "waiting")
+    __slots__ = ("lockstep", "own", "queue", "ready", "receivers", "waiting")
 
-    def __init__(self, own: bool, keep_zero: bool) -> None:
+    def __init__(self, own: bool, lockstep: bool) -> None:
         self.queue: deque[can.Message] = deque()
         self.ready = threading.Condition(threading.Lock())
         self.waiting = 0
         self.own = own
-        self.keep_zero = keep_zero
+        self.lockstep = lockstep
         self.receivers: tuple[_Inbox, ...] = ()
 
 
@@ -71,6 +76,25 @@ def _refresh(inboxes: list[_Inbox]) -> None:
         inbox.receivers = tuple(i for i in inboxes if i is not inbox or inbox.own)
 
 
+def _copy(msg: can.Message, channel: Any, is_rx: bool, keep_zero: bool) -> can.Message:
+    """A receiver's own message: ``msg``'s fields slot by slot, its own data, the channel
+    name; no timestamp (0.0) becomes the time of reception unless ``keep_zero``."""
+    copy = _new_object(_Message)
+    copy.timestamp = msg.timestamp or (0.0 if keep_zero else time.time())
+    copy.arbitration_id = msg.arbitration_id
+    copy.is_extended_id = msg.is_extended_id
+    copy.is_remote_frame = msg.is_remote_frame
+    copy.is_error_frame = msg.is_error_frame
+    copy.channel = channel
+    copy.is_fd = msg.is_fd
+    copy.is_rx = is_rx
+    copy.bitrate_switch = msg.bitrate_switch
+    copy.error_state_indicator = msg.error_state_indicator
+    copy.data = bytearray(msg.data)
+    copy.dlc = msg.dlc
+    return copy
+
+
 class InProcessBus(can.BusABC):
     """One node's handle on a named in-process channel."""
 
@@ -80,7 +104,9 @@ class InProcessBus(can.BusABC):
         """``bitrate`` is recorded (``self.bitrate``), not enforced: frames take no wire time.
 
         ``lockstep``: frames received keep a 0.0 timestamp (simulated time) instead of
-        being stamped with the time of reception.
+        being stamped with the time of reception, and frames between two lockstep buses
+        are not copied (only the bench's ports, which neither reuse nor change a frame,
+        may open a bus so).
         """
         self.channel_id = DEFAULT_CHANNEL if channel is None else channel
         self.channel_info = f"in-process channel {self.channel_id!r}"
@@ -104,28 +130,14 @@ class InProcessBus(can.BusABC):
         """Queue a copy of ``msg`` for every other bus on the channel (and this one's own)."""
         if not self._open:
             self._check_open()
-        stamp = msg.timestamp
-        now = stamp or time.time()
-        arbitration_id, data, dlc = msg.arbitration_id, msg.data, msg.dlc
-        extended, remote, error = msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame
-        fd, brs, esi = msg.is_fd, msg.bitrate_switch, msg.error_state_indicator
-        channel = self.channel_id
         mine = self._inbox
+        lockstep = mine.lockstep
+        channel = self.channel_id
         for inbox in mine.receivers:
-            copy = _new_object(_Message)
-            copy.timestamp = stamp if inbox.keep_zero else now
-            copy.arbitration_id = arbitration_id
-            copy.is_extended_id = extended
-            copy.is_remote_frame = remote
-            copy.is_error_frame = error
-            copy.channel = channel
-            copy.is_fd = fd
-            copy.is_rx = inbox is not mine
-            copy.bitrate_switch = brs
-            copy.error_state_indicator = esi
-            copy.data = bytearray(data)
-            copy.dlc = dlc
-            inbox.queue.append(copy)
+            if lockstep and inbox.lockstep:  # port to port in a lockstep run: as it was sent
+                inbox.queue.append(msg)
+            else:
+                inbox.queue.append(_copy(msg, channel, inbox is not mine, inbox.lockstep))
             if inbox.waiting:
                 with inbox.ready:
                     inbox.ready.notify_all()
