@@ -179,7 +179,7 @@ def _alone_on_the_bus(settings: Any, node: str) -> Any:
 def _bus_label(settings: Any, mode: str) -> str:
     from canbus.interfaces import FAST_INTERFACE
 
-    fast = " (in-process, frames shared without copies)" if (
+    fast = " (in-process)" if (
         settings.interface == FAST_INTERFACE) else ""
     return f"{settings.describe()}{fast}, {mode}"
 
