@@ -222,6 +222,7 @@ class CandumpWriter(can.CanutilsLogWriter):
         self._last_us = us
         shifted = copy.copy(msg)
         shifted.timestamp = us / 1e6
+        shifted.channel = None  # every line names this trace's channel, as classic frames do
         self.last_timestamp = shifted.timestamp
         super().on_message_received(shifted)
         self._written += 1
