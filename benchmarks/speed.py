@@ -271,7 +271,9 @@ def bench_raw_bus(mix: Sequence[MixEntry], cycles: int, Ts: float, repeat: int =
     """
     plan = _schedule(mix, cycles)
     n_frames = sum(len(c) + len(r) for c, r in plan)
-    opts = {"preserve_timestamps": True} if interface == "virtual" else {}
+    # as the lockstep run opens them: virtual keeping timestamps; skidbench port to port
+    # (lockstep=True: frames handed over as sent, python-can users get copies)
+    opts = {"preserve_timestamps": True} if interface == "virtual" else {"lockstep": True}
     a = can.Bus(interface=interface, channel=channel, ignore_config=True, **opts)
     b = can.Bus(interface=interface, channel=channel, ignore_config=True, **opts)
     received = [0]

@@ -212,6 +212,27 @@ def test_in_process_frames_without_a_timestamp_get_the_reception_time() -> None:
             bus.shutdown()
 
 
+def test_in_process_frames_pass_as_sent_only_between_lockstep_buses() -> None:
+    """The bench's ports in a lockstep run (both buses lockstep=True) share a frame; a
+    python-can user on the same channel still gets its own copy, and so does a lockstep
+    port from a user's bus."""
+    port_a, port_b = (InProcessBus("lockstep-share", lockstep=True) for _ in range(2))
+    user = InProcessBus("lockstep-share")
+    try:
+        msg = can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False)
+        port_a.send(msg)
+        assert port_b.recv(0) is msg
+        mine = user.recv(0)
+        assert mine is not msg and mine.data is not msg.data and mine.timestamp > 0.0
+        theirs = can.Message(arbitration_id=0x201, data=b"\x02", is_extended_id=False)
+        user.send(theirs)
+        got = [port_a.recv(0), port_b.recv(0)]
+        assert all(m is not theirs and m.timestamp == 0.0 for m in got)
+    finally:
+        for bus in (port_a, port_b, user):
+            bus.shutdown()
+
+
 def test_in_process_send_periodic_with_a_modifier_does_not_change_received_frames() -> None:
     a, b = InProcessBus("cyclic"), InProcessBus("cyclic")
 
