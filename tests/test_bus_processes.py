@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import can
@@ -21,13 +23,41 @@ SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_
 CLI = [sys.executable, "-m", "bench.cli"]
 
 
-def _wait_ready(plant: subprocess.Popen) -> str:
-    """Block until the plant says it is on the bus (its first stderr line); return that line."""
+def _wait_ready(plant: subprocess.Popen, timeout: float = 120.0) -> str:
+    """Wait until the plant says it is on the bus; return that line.
+
+    Lines before it (the kernel cache's "preparing the physics kernel ..." on a cold or
+    loaded machine) are skipped. The pipe is read by a thread, so a plant that stays
+    silent or hangs fails the test after ``timeout`` instead of blocking it forever; the
+    thread stops reading at the ready line, leaving the rest to ``communicate``.
+    """
     assert plant.stderr is not None
-    line = plant.stderr.readline()
-    assert "emulated robot on" in line, line + plant.stderr.read()
-    time.sleep(0.3)  # its boot-up frames go out right after
-    return line
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def pump() -> None:
+        assert plant.stderr is not None
+        for text in iter(plant.stderr.readline, ""):
+            lines.put(text)
+            if "emulated robot on" in text:
+                return
+        lines.put(None)  # the plant closed its stderr: it ended
+
+    threading.Thread(target=pump, daemon=True).start()
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            line = lines.get(timeout=left)
+        except queue.Empty:
+            break
+        if line is None:
+            break
+        seen.append(line)
+        if "emulated robot on" in line:
+            time.sleep(0.3)  # its boot-up frames go out right after
+            return line
+    plant.kill()
+    pytest.fail("the plant never said it was on the bus: " + "".join(seen))
 
 
 def _group() -> str:
