@@ -7,7 +7,8 @@ Runs the paper manoeuvre in the direct loop once with the reference plant
 (scipy Radau, tight tolerances, the compiled right-hand side; about 20 s) and
 with the fast plant at several sub-step counts, and prints the final pose error and every quality
 index's relative difference. Then the ledger residual for the manoeuvre and
-for an in-place turn, and the in-place turn (+-12 V, 2 s, default robot)
+for an in-place turn, the gear's loss power at every wheel-sample of the manoeuvre
+(>= 0: the directional efficiency), and the in-place turn (+-12 V, 2 s, default robot)
 against Radau: the voltage as a step from rest and as a 0.1 s ramp.
 """
 
@@ -16,6 +17,8 @@ from __future__ import annotations
 import argparse
 import math
 import time
+
+import numpy as np
 
 from bench.metrics import INDEX_KEYS, relative_difference
 from bench.plant.plant import Plant
@@ -49,11 +52,16 @@ def main() -> int:
         worst = max(INDEX_KEYS, key=diff.get)
         print(f"{n:>8}  {run.wall_time:7.2f}  {dpos:12.4f}  {dpsi:11.5f}  "
               f"{worst} {diff[worst] * 100:.3f} %")
-    for label, ledger in (("paper manoeuvre, D", run_direct(sc, "D").energy_ledger),
+    paper = run_direct(sc, "D")
+    for label, ledger in (("paper manoeuvre, D", paper.energy_ledger),
                           ("in-place turn, 2 s", _turn(sc))):
         rel = ledger["residual"] / ledger["electric_in"]
         print(f"ledger {label}: in {ledger['electric_in']:.2f} J, residual "
-              f"{ledger['residual']:.4f} J = {rel * 100:.4f} %")
+              f"{ledger['residual']:.4f} J = {rel * 100:.4f} %, gear loss "
+              f"{ledger['gear_loss']:.2f} J")
+    gear, back = _gear_power(sc, paper.recorder.arrays())
+    print(f"gear loss power, paper manoeuvre D: min {gear.min():.3g} W over "
+          f"{gear.size} wheel-samples ({back * 100:.1f} % back-driven), max {gear.max():.2f} W")
     for ramp in (0.0, 0.1):
         fast, slow = Plant(sc), ReferencePlant(sc, rtol=args.rtol, atol=1e-9)
         for plant in (fast, slow):
@@ -65,6 +73,16 @@ def main() -> int:
               f"{abs(math.degrees(a.psi - b.psi)):.4f} deg, Omega "
               f"{abs(a.Omega - b.Omega) / b.Omega:.1e} relative")
     return 0
+
+
+def _gear_power(sc, a: dict) -> tuple[np.ndarray, float]:
+    """The gear's loss k_e n i omega - M omega at every wheel-sample (W), and the share of
+    back-driven samples (i omega < 0): the directional efficiency keeps it >= 0."""
+    kn = sc.drives.k_e * sc.drives.n
+    w = np.concatenate([a[f"omega{j}"] for j in range(1, 5)])
+    i = np.concatenate([a[f"i{j}"] for j in range(1, 5)])
+    M = np.concatenate([a[f"M{j}"] for j in range(1, 5)])
+    return kn * i * w - M * w, float(np.mean(i * w < 0))
 
 
 def _ramped_turn(plant: Plant, ramp: float, periods: int) -> None:

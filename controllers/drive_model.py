@@ -1,16 +1,34 @@
 """Inverse drive-unit model used by controllers C and D (docs/MODEL.md, "Drive unit").
 
 Given a desired wheel torque M_d and the measured wheel speed it returns the armature
-voltage that the forward model L_a di/dt = u - R_a i - k_e n omega, M = eta n k_m i
-needs: i_d = M_d/(eta n k_m), u_d = R_a i_d + L_a di_d/dt + k_e n omega.
+voltage that the forward model L_a di/dt = u - R_a i - k_e n omega needs, with the
+gear's directional efficiency: M = eta n k_m i while the motor drives the wheel
+(M_d omega > 0), M = n k_m i / eta while the wheel drives the motor (braking):
+i_d = M_d/(e n k_m), u_d = R_a i_d + L_a di_d/dt + k_e n omega, where e runs smoothly
+from eta to 1/eta across |M_d omega| ~ GEAR_BAND (:func:`gear_efficiency`).
 """
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 from controllers.config import DriveModel
 from controllers.pid import clip
+
+GEAR_BAND = 0.5
+"""Power band (W) over which the model's gear efficiency switches between its motoring and
+back-driven values (the plant's gear uses the same form, docs/MODEL_NOTES.md)."""
+
+
+def gear_efficiency(eta: float, power: float) -> float:
+    """Torque per ideal torque M/(n k_m i) at gear power ``power`` (W, > 0 motoring).
+
+    eta when motoring, 1/eta when back-driven, a smooth switch between them
+    (t = tanh(power/GEAR_BAND); 1 - (1 - eta) t (1 + (1/eta - 1)(1 - t)/2)).
+    """
+    t = math.tanh(power / GEAR_BAND)
+    return 1.0 - (1.0 - eta) * t * (1.0 + 0.5 * (1.0 / eta - 1.0) * (1.0 - t))
 
 
 def static_gain(drive: DriveModel) -> float:
@@ -50,7 +68,7 @@ class InverseDriveModel:
         self._Ts = Ts
         self._i_prev: float | None = None
         # the constants ``solve`` reads, derived once (the same products each call made)
-        self._solve_constants = (drive.torque_per_amp, drive.I_max, drive.R_a, drive.L_a,
+        self._solve_constants = (drive.n * drive.k_m, drive.eta, drive.I_max, drive.R_a, drive.L_a,
                                  drive.emf_per_wheel_speed, drive.U_max, Ts)
 
     @property
@@ -73,8 +91,8 @@ class InverseDriveModel:
 
     def solve(self, M_d: float, omega: float) -> tuple[float, float, float, float, bool, int]:
         """``command`` as a plain tuple, in DriveCommand's order (the per-cycle path)."""
-        k_t, I_max, R_a, L_a, k_emf, U_max, Ts = self._solve_constants
-        i_raw = M_d / k_t
+        nk, eta, I_max, R_a, L_a, k_emf, U_max, Ts = self._solve_constants
+        i_raw = M_d / (nk * gear_efficiency(eta, M_d * omega))
         i_d = clip(i_raw, I_max)
         i_prev = self._i_prev
         di_dt = 0.0 if i_prev is None else (i_d - i_prev) / Ts

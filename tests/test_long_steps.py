@@ -51,8 +51,17 @@ def test_one_long_step_moves_as_far_as_many_short_ones(scenario) -> None:
     for key, value in ledger.items():  # the same bookkeeping as in 5 ms periods
         assert value == pytest.approx(ref[key], abs=1e-6 * throughput), key
     # the closure of the fast integrator on this limiter-dominated braking from a rolling
-    # start without current (it shrinks with the sub-step: 0.59 J at 3, 0.02 J at 48)
-    assert abs(ledger["residual"]) < 0.02 * throughput
+    # start without current: the current jumps to -I_max within the first sub-step and the
+    # back-driven gear brakes with n k_m I_max/eta (0.78 J at 3 sub-steps, 0.78 J with
+    # eta = 1 too; 0.19 J at 12, 0.04 J at 48: the step size's, not the bookkeeping's)
+    assert abs(ledger["residual"]) < 0.03 * throughput
+    import dataclasses
+
+    fine_sc = dataclasses.replace(scenario, sim=dataclasses.replace(scenario.sim, substeps=12))
+    fine = _coasting(fine_sc)
+    for _ in range(round(gap / Ts)):
+        fine.step([0.0] * 4, Ts)
+    assert abs(fine.energy_ledger()["residual"]) < 0.01 * throughput
     assert ledger["copper_loss"] > 0 and ledger["rolling_resistance"] > 0
 
 

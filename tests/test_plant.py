@@ -146,7 +146,6 @@ def test_structured_solve_equals_dense_solve(scenario) -> None:
     _, c = rhs(p, y, [6.0, 14.0, 5.0, 15.0], Fz, rho)
     g = GAMMA * 0.001
     A = np.zeros((N_DYN, N_DYN))
-    G_t = p.torque_per_amp
     from bench.plant.dynamics import rolling_slope, spin_torque_slope
 
     for j in range(4):
@@ -161,8 +160,8 @@ def test_structured_solve_equals_dense_solve(scenario) -> None:
         A[OMEGA, VCY] -= dx * cy / p.I_z
         A[OMEGA, OMEGA] -= (dx * dx * cy + dy * dy * cx) / p.I_z
         A[OMEGA, wj] -= dy * cx * p.r / p.I_z
-        A[wj, wj] = -(p.r**2 * cx + rolling_slope(p, Fz[j], y[wj])) / p.I_w
-        A[wj, ij] = G_t / p.I_w
+        A[wj, wj] = -(p.r**2 * cx + rolling_slope(p, Fz[j], y[wj]) + c.gear_damping[j]) / p.I_w
+        A[wj, ij] = c.dM_di[j] / p.I_w  # the directional gear's slope
         A[wj, VCX] = p.r * cx / p.I_w
         A[wj, OMEGA] = -p.r * cx * dy / p.I_w
         A[ij, ij] = -p.R_a / p.L_a

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import ast
+import itertools
 import math
 from pathlib import Path
 
 import pytest
 
 from controllers.config import ControlConfig, DriveModel, Gains, Geometry
-from controllers.drive_model import static_gain
+from controllers.drive_model import GEAR_BAND, InverseDriveModel, gear_efficiency, static_gain
 from controllers.estimator import PlatformEstimate
 from controllers.kinematics import inverse_kinematics
 from controllers.wheel_law import VARIANTS, ControlOutput, Variant, WheelController, variant
@@ -73,6 +74,8 @@ def test_a_is_a_pi_on_wheel_speed() -> None:
 
 
 def test_c_equals_a_plus_drive_feed_forward() -> None:
+    """While the motors drive the wheels (M_d omega > 0 here), C's voltage is A's plus the
+    model's feed-forward, to the model's gear efficiency (eta outside its switching band)."""
     a, c = make("A"), make("C")
     k = static_gain(DRIVE)
     assert math.isclose(c.gains.K_P, 5.0 * k, rel_tol=1e-12)
@@ -85,13 +88,45 @@ def test_c_equals_a_plus_drive_feed_forward() -> None:
         assert oc.error == pytest.approx(oa.error)
         assert not any(oc.saturated)
         for i in range(4):
-            # i_d = M_d/(eta n k_m) = u_A/R_a, so L di/dt = L (u_A - u_A_prev)/(R_a Ts)
-            di = 0.0 if u_a_prev is None else (oa.u[i] - u_a_prev[i]) / (DRIVE.R_a * TS)
+            # i_d = M_d/(e n k_m) = (eta/e) u_A/R_a, so L di/dt = L (u_A - u_A_prev)/(R_a Ts)
+            assert oc.torque_d[i] * meas[i] > 0  # motoring
+            scale = DRIVE.eta / gear_efficiency(DRIVE.eta, oc.torque_d[i] * meas[i])
+            assert scale == pytest.approx(1.0, abs=1e-3)
+            u_r = oa.u[i] * scale
+            di = 0.0 if u_a_prev is None else (u_r - u_a_prev[i]) / (DRIVE.R_a * TS)
             ff = KEN * meas[i] + DRIVE.L_a * di
-            assert oc.u[i] - oa.u[i] == pytest.approx(ff, rel=1e-9, abs=1e-9)
+            assert oc.u[i] - u_r == pytest.approx(ff, rel=1e-9, abs=1e-9)
             assert oc.torque_d[i] == pytest.approx(k * oa.u[i], rel=1e-12)
         assert all(math.isnan(x) for x in oa.torque_d)
-        u_a_prev = oa.u
+        u_a_prev = [oa.u[i] * DRIVE.eta / gear_efficiency(DRIVE.eta, oc.torque_d[i] * meas[i])
+                    for i in range(4)]
+
+
+def test_gear_efficiency_is_directional() -> None:
+    """eta motoring, 1/eta back-driven, 1 at zero power, monotone and smooth between."""
+    eta = DRIVE.eta
+    assert gear_efficiency(eta, 20 * GEAR_BAND) == pytest.approx(eta, rel=1e-12)
+    assert gear_efficiency(eta, -20 * GEAR_BAND) == pytest.approx(1 / eta, rel=1e-12)
+    assert gear_efficiency(eta, 0.0) == 1.0
+    powers = [GEAR_BAND * (k / 50 - 4) for k in range(401)]
+    values = [gear_efficiency(eta, p) for p in powers]
+    assert all(b < a for a, b in itertools.pairwise(values))
+    assert max(abs(b - a) for a, b in itertools.pairwise(values)) < 0.02
+    assert gear_efficiency(1.0, -5.0) == gear_efficiency(1.0, 5.0) == 1.0
+
+
+@pytest.mark.parametrize("omega", [4.0, -4.0])
+def test_inverse_model_of_a_braking_wheel_asks_for_less_current(omega: float) -> None:
+    """Back-driven (M_d omega < 0) the gear multiplies the motor torque by 1/eta, so the
+    model asks for i = eta M_d/(n k_m); motoring for M_d/(eta n k_m)."""
+    nk = DRIVE.n * DRIVE.k_m
+    for M_d, i_want in ((-10.0 * math.copysign(1, omega), -10.0 * math.copysign(1, omega)
+                         * DRIVE.eta / nk),
+                        (10.0 * math.copysign(1, omega), 10.0 * math.copysign(1, omega)
+                         / (DRIVE.eta * nk))):
+        cmd = InverseDriveModel(DRIVE, TS).command(M_d, omega)
+        assert cmd.i_d == pytest.approx(i_want, rel=1e-9)
+        assert cmd.u == pytest.approx(DRIVE.R_a * i_want + KEN * omega, rel=1e-9)
 
 
 @pytest.mark.parametrize(("plain", "comp"), [("A", "B"), ("C", "D")])

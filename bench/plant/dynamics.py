@@ -84,11 +84,17 @@ N_DYN = 11  # the stiff part: v_Cx, v_Cy, Omega, omega_1..4, i_1..4
 
 
 (CT_FX, CT_FY, CT_SX, CT_SY, CT_LAM, CT_TAN_A, CT_MZ, CT_MR, CT_CX, CT_CY, CT_U, CT_LIMITED,
- CT_MUK, CT_FR) = range(14)
+ CT_MUK, CT_FR, CT_M, CT_DM_DI, CT_GEAR_DAMP) = range(17)
 """Rows of the contact array: forces, slip velocities, slip, torques, secant slopes of the
 tyre (Jacobian estimate), applied voltage, current limiter active (1.0) or not (0.0), the
-kinetic friction and rolling resistance coefficient at the wheel's contact point."""
-N_CONTACT = 14
+kinetic friction and rolling resistance coefficient at the wheel's contact point, the
+gear's output torque M, its slope dM/di and its damping -dM/domega >= 0 (Jacobian)."""
+N_CONTACT = 17
+
+GEAR_BAND = 0.5
+"""Power band (W) of the directional gear efficiency's smooth switch (:func:`gear_torque`):
+the efficiency is within 4 % of its motoring or back-driven value once the motor's
+shaft power |n k_m i omega| exceeds 2 GEAR_BAND (docs/MODEL_NOTES.md, "Gear efficiency")."""
 
 
 class WheelContact(NamedTuple):
@@ -110,6 +116,9 @@ class WheelContact(NamedTuple):
     f_r: list[float]  # rolling resistance coefficient at the contact point
     sum_Fx: float
     sum_Fy: float
+    M: list[float] = [0.0] * 4  # gear output (wheel driving) torque (N m)
+    dM_di: list[float] = [0.0] * 4  # its slope in the current (N m/A)
+    gear_damping: list[float] = [0.0] * 4  # -dM/domega >= 0 (N m s/rad)
 
     @classmethod
     def from_array(cls, contact: np.ndarray, sum_Fx: float, sum_Fy: float) -> WheelContact:
@@ -118,7 +127,7 @@ class WheelContact(NamedTuple):
         return cls(rows[CT_FX], rows[CT_FY], rows[CT_SX], rows[CT_SY], rows[CT_LAM],
                    rows[CT_TAN_A], rows[CT_MZ], rows[CT_MR], rows[CT_CX], rows[CT_CY],
                    rows[CT_U], [v != 0.0 for v in rows[CT_LIMITED]], rows[CT_MUK],
-                   rows[CT_FR], sum_Fx, sum_Fy)
+                   rows[CT_FR], sum_Fx, sum_Fy, rows[CT_M], rows[CT_DM_DI], rows[CT_GEAR_DAMP])
 
     def to_array(self) -> np.ndarray:
         """The contact array this record was made from (the Jacobian's inputs)."""
@@ -128,9 +137,33 @@ class WheelContact(NamedTuple):
                             (CT_MZ, self.Mz), (CT_MR, self.Mr), (CT_CX, self.cx),
                             (CT_CY, self.cy), (CT_U, self.u),
                             (CT_LIMITED, [float(v) for v in self.current_limited]),
-                            (CT_MUK, self.mu_k), (CT_FR, self.f_r)):
+                            (CT_MUK, self.mu_k), (CT_FR, self.f_r), (CT_M, self.M),
+                            (CT_DM_DI, self.dM_di), (CT_GEAR_DAMP, self.gear_damping)):
             c[row] = values
         return c
+
+
+@kernel
+def gear_torque(eta: float, nk: float, cur: float, w: float) -> tuple[float, float, float]:
+    """Gear output torque M at motor current ``cur`` and wheel speed ``w``, dM/di, dM/domega.
+
+    Directional efficiency (docs/MODEL.md, "Drive units"): motoring (the motor drives
+    the wheel, shaft power p = n k_m i omega > 0) M = eta n k_m i; back-driven (p < 0)
+    M = n k_m i / eta, so the gear takes the same fraction 1 - eta of the power that
+    flows through it in either direction. ``nk`` = n k_m. Between the two a smooth
+    switch over |p| ~ GEAR_BAND: M = nk i (1 - (1 - eta) sigma), t = tanh(p/GEAR_BAND),
+    sigma = t (1 + (1/eta - 1)(1 - t)/2), which runs from -1/eta to 1 with the sign of
+    p, so the gear's loss nk i omega - M omega = nk (1 - eta) sigma p is >= 0 at every
+    state (and the torque is smooth for the integrator).
+    """
+    p = nk * cur * w
+    t = math.tanh(p / GEAR_BAND)
+    c = 1.0 / eta - 1.0
+    sigma = t * (1.0 + 0.5 * c * (1.0 - t))
+    e = 1.0 - (1.0 - eta) * sigma
+    de_dp = -(1.0 - eta) * (1.0 + 0.5 * c * (1.0 - 2.0 * t)) * (1.0 - t * t) / GEAR_BAND
+    M = nk * cur * e
+    return M, nk * e + nk * cur * de_dp * nk * w, nk * cur * de_dp * nk * cur
 
 
 @kernel
@@ -174,7 +207,7 @@ def rhs_into(P: np.ndarray, y: np.ndarray, u_cmd: np.ndarray, Fz: np.ndarray, rh
     k_roll, k_spin = P[P_KROLL], P[P_KSPIN]
     patches = P[P_NPATCH] > 0.0
     cos_psi, sin_psi = math.cos(y[PSI]), math.sin(y[PSI])
-    G_t = P[P_ETA] * P[P_N] * P[P_KM]
+    eta, nk = P[P_ETA], P[P_N] * P[P_KM]
     K_emf = P[P_KE] * P[P_N]
     inv_Iw = 1.0 / P[P_IW]
     inv_La = 1.0 / P[P_LA]
@@ -205,7 +238,8 @@ def rhs_into(P: np.ndarray, y: np.ndarray, u_cmd: np.ndarray, Fz: np.ndarray, rh
         Fx, Fy = dugoff(lam, tan_a, mu, fz, C_s, C_alpha)
         Mz = spin_torque(mu_k, fz, rho[j], Om, k_spin)
         Mr = rolling_resistance(f_r, r, fz, w, k_roll)
-        dy[W0 + j] = (G_t * cur - r * Fx - Mr) * inv_Iw
+        M, dM_di, dM_dw = gear_torque(eta, nk, cur, w)
+        dy[W0 + j] = (M - r * Fx - Mr) * inv_Iw
         dy[THETA0 + j] = w
         emf = K_emf * w
         uj, limited = limit_voltage(u_cmd[j], emf, lim, U_max)
@@ -217,7 +251,7 @@ def rhs_into(P: np.ndarray, y: np.ndarray, u_cmd: np.ndarray, Fz: np.ndarray, rh
         dy[E_ABS0 + j] = abs(power)
         dy[E_IN0 + j] = power
         p_copper += R_a * cur * cur
-        p_gear += (K_emf - G_t) * cur * w
+        p_gear += K_emf * cur * w - M * w
         p_slip -= Fx * s_x + Fy * vjy
         p_roll += Mr * w
         p_spin += Mz * Om
@@ -246,6 +280,9 @@ def rhs_into(P: np.ndarray, y: np.ndarray, u_cmd: np.ndarray, Fz: np.ndarray, rh
         contact[CT_LIMITED, j] = 1.0 if limited else 0.0
         contact[CT_MUK, j] = mu_k
         contact[CT_FR, j] = f_r
+        contact[CT_M, j] = M
+        contact[CT_DM_DI, j] = dM_di
+        contact[CT_GEAR_DAMP, j] = max(-dM_dw, 0.0)
     m = P[P_M]
     dy[VCX] = sFx / m + Om * vcy
     dy[VCY] = sFy / m - Om * vcx

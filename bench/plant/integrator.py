@@ -23,11 +23,9 @@ import numpy as np
 from bench.plant.constants import (
     P_DX,
     P_DY,
-    P_ETA,
     P_IW,
     P_IZ,
     P_KE,
-    P_KM,
     P_LA,
     P_M,
     P_N,
@@ -39,7 +37,9 @@ from bench.plant.constants import (
 from bench.plant.dynamics import (
     CT_CX,
     CT_CY,
+    CT_DM_DI,
     CT_FR,
+    CT_GEAR_DAMP,
     CT_LIMITED,
     I0,
     N_CONTACT,
@@ -64,13 +64,13 @@ def w_solve_into(P: np.ndarray, contact: np.ndarray, Fz: np.ndarray, w: np.ndarr
                  spin_slope: float, g: float, b: np.ndarray, k: np.ndarray) -> None:
     """Solve (I - g A) k = b for the plant's stiff Jacobian approximation A; k != b.
 
-    ``contact``: the rows CT_CX, CT_CY, CT_LIMITED, CT_FR of an RHS evaluation; ``w``:
+    ``contact``: the rows CT_CX, CT_CY, CT_LIMITED, CT_FR, CT_DM_DI, CT_GEAR_DAMP of an RHS
+    evaluation; ``w``:
     wheel speeds at which A is taken; ``spin_slope``: d(sum M_z)/dOmega. Rows of
     the pose and the energy quadratures are identity rows.
     """
     for i in range(N_STATE):
         k[i] = b[i]
-    G_t = P[P_ETA] * P[P_N] * P[P_KM]
     r = P[P_R]
     Iw = P[P_IW]
     d_i = 1.0 + g * P[P_RA] / P[P_LA]
@@ -82,7 +82,9 @@ def w_solve_into(P: np.ndarray, contact: np.ndarray, Fz: np.ndarray, w: np.ndarr
     Sc = Scy = Scyy = T = Ty = Tyy = Pp = Ppy = Sd = Sdx = Sdxx = 0.0
     for j in range(4):
         cx = contact[CT_CX, j]
-        a_j = (r * r * cx + rolling_slope_at(P, contact[CT_FR, j], Fz[j], w[j])) / Iw
+        a_j = (r * r * cx + rolling_slope_at(P, contact[CT_FR, j], Fz[j], w[j])
+               + contact[CT_GEAR_DAMP, j]) / Iw
+        G_t = contact[CT_DM_DI, j]  # the gear's torque per ampere here (directional)
         alpha[j] = b[I0 + j] / d_i
         # while the current limiter sets the voltage, di/dt no longer depends on omega
         beta[j] = 0.0 if contact[CT_LIMITED, j] != 0.0 else beta0

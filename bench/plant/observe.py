@@ -13,11 +13,12 @@ import math
 
 import numpy as np
 
-from bench.plant.constants import P_ETA, P_KM, P_M, P_N, P_XC, P_YC
+from bench.plant.constants import P_M, P_XC, P_YC
 from bench.plant.dynamics import (
     CT_FX,
     CT_FY,
     CT_LAM,
+    CT_M,
     CT_SX,
     CT_TAN_A,
     CT_U,
@@ -47,7 +48,8 @@ OBSERVATION = (["t", "X", "Y", "psi", "vx", "vy", "Omega"] + _wheels("omega") + 
                + _wheels("u") + _wheels("Fz") + _wheels("Fx") + _wheels("Fy") + _wheels("sx")
                + _wheels("lam") + _wheels("alpha") + _wheels("M") + _wheels("P")
                + _wheels("E") + ["ax", "ay", "Omega_dot"] + _wheels("theta"))
-"""Names of the observation vector's entries. M = driving torque eta n k_m i, P = |u i|,
+"""Names of the observation vector's entries. M = driving torque (the gear's output,
+directional efficiency: bench.plant.dynamics.gear_torque), P = |u i|,
 E = its exact time integral since the start (J), ax, ay = CoM acceleration in {A} axes."""
 N_OBSERVATION = len(OBSERVATION)
 N_RECORDED = OBSERVATION.index("Omega_dot")
@@ -73,7 +75,6 @@ def observe_into(P: np.ndarray, y: np.ndarray, u: np.ndarray, Fz: np.ndarray, rh
     c = np.empty((N_CONTACT, 4))
     sFx, sFy = rhs_into(P, y, u, Fz, rho, dy, c, True)
     Om = y[OMEGA]
-    torque_per_amp = P[P_ETA] * P[P_N] * P[P_KM]
     out[O_T] = t
     out[O_X] = y[X]
     out[O_Y] = y[Y]
@@ -93,7 +94,7 @@ def observe_into(P: np.ndarray, y: np.ndarray, u: np.ndarray, Fz: np.ndarray, rh
         out[O_SX + j] = c[CT_SX, j]
         out[O_LAM + j] = c[CT_LAM, j]
         out[O_ALPHA + j] = math.atan(c[CT_TAN_A, j])
-        out[O_M + j] = torque_per_amp * cur
+        out[O_M + j] = c[CT_M, j]
         out[O_P + j] = abs(uj * cur)
         out[O_E + j] = y[E_ABS0 + j]
         out[O_THETA + j] = y[THETA0 + j]

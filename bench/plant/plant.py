@@ -86,7 +86,7 @@ class PlantSnapshot:
     sx: tuple[float, ...]
     lam: tuple[float, ...]
     alpha: tuple[float, ...]
-    torque: tuple[float, ...]  # driving torque eta n k_m i
+    torque: tuple[float, ...]  # driving torque (gear output, directional efficiency)
     power: tuple[float, ...]  # |u i|
     energy: tuple[float, ...]  # integral of |u i| per wheel
     ax: float  # inertial acceleration of the centre of mass, in {A} axes (m/s^2)
