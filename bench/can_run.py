@@ -76,10 +76,10 @@ def make_controller(scenario: Scenario, letter: str, port: CanPort, mode: str,
                     on_cycle: Callable[[int, int], None] | None = None,
                     node_config: dict[str, Any] | None = None) -> ControllerNode:
     """A controller node for the scenario's manoeuvre (``node_config``: NodeConfig fields)."""
-    law = WheelController(letter, scenario.robot.geometry, scenario.drives.model,
-                          scenario.control.config)
+    belief = scenario.controller_model  # the controllers' model; the plant has the truth
+    law = WheelController(letter, belief.geometry, belief.drive, scenario.control.config)
     trajectory = desired_trajectory(scenario.motion.spec)
-    cfg = NodeConfig(Ts=scenario.control.Ts, mode=mode, gear_ratio=scenario.drives.n,
+    cfg = NodeConfig(Ts=scenario.control.Ts, mode=mode, gear_ratio=belief.n,
                      **(node_config or {}))
     return ControllerNode(port, law, trajectory, estimator or IdealEstimator(), cfg,
                           n_cycles=run_steps(trajectory, scenario.control.Ts), record=record,

@@ -228,6 +228,52 @@ class Sim:
                        positive=True)
 
 
+B = "belief: the controllers' model; default the nominal [drives]/[robot] value"
+
+
+@dataclass(frozen=True)
+class ControllerModel:
+    """What the controllers believe about the robot (docs/MODEL.md, "What the controllers
+    believe"): the drive model of C/D's inverse model and A-D's gain mapping and clamps,
+    and the geometry of the inverse kinematics and the slip estimate. The plant uses
+    [drives]/[robot], the controllers only this; campaigns and sweeps vary the truth, this
+    stays nominal unless a controller_model.* key is varied."""
+
+    R_a: float = _p("ohm", B, positive=True)
+    L_a: float = _p("H", B, positive=True)
+    k_m: float = _p("N m/A", B, positive=True)
+    k_e: float = _p("V s/rad", B, positive=True)
+    J_rotor: float = _p("kg m^2", f"{B}; kept for completeness, no law A-D uses it",
+                        nonneg=True)
+    n: float = _p("-", f"{B}; also the node's motor-rpm to wheel-speed conversion",
+                  positive=True)
+    eta: float = _p("-", B, positive=True, at_most=1.0)
+    U_max: float = _p("V", f"{B}; A/B's voltage clamp and C/D's saturation", positive=True)
+    I_max: float = _p("A", f"{B}; C/D's torque and current clip", positive=True)
+    wheel_radius: float = _p("m", B, positive=True)
+    track: float = _p("m", B, positive=True)
+    axle_distance: float = _p("m", B, positive=True)
+
+    @property
+    def drive(self) -> DriveModel:
+        """The believed drive unit, as the controllers take it."""
+        return DriveModel(R_a=self.R_a, L_a=self.L_a, k_m=self.k_m, k_e=self.k_e, n=self.n,
+                          eta=self.eta, U_max=self.U_max, I_max=self.I_max)
+
+    @property
+    def geometry(self) -> Geometry:
+        """The believed wheel layout."""
+        return Geometry(L=self.axle_distance, W=self.track, r=self.wheel_radius)
+
+
+BELIEF_SOURCES: dict[str, tuple[str, str]] = {
+    **{k: ("drives", k) for k in ("R_a", "L_a", "k_m", "k_e", "J_rotor", "n", "eta", "U_max",
+                                  "I_max")},
+    **{k: ("robot", k) for k in ("wheel_radius", "track", "axle_distance")},
+}
+"""Each [controller_model] key and the nominal (section, key) it defaults to."""
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One complete bench configuration."""
@@ -241,6 +287,8 @@ class Scenario:
     imu: ImuSection
     gnss: GnssSection
     sim: Sim
+    controller_model: ControllerModel
+    """[controller_model]: what the controllers believe (the plant uses the truth)."""
     faults: tuple[FaultSpec, ...] = ()
     """[[faults]]: faults injected into bus runs (bench.faults; docs/FAULTS.md)."""
 
@@ -266,6 +314,7 @@ class Scenario:
 SECTIONS: dict[str, type] = {
     "robot": Robot, "ground": Ground, "drives": Drives, "motion": Motion,
     "control": Control, "imu": ImuSection, "gnss": GnssSection, "sim": Sim,
+    "controller_model": ControllerModel,
 }
 PER_WHEEL = {("ground", "mu_s"), ("ground", "mu_k")}
 PATCHES = ("ground", "patches")
@@ -580,7 +629,9 @@ def resolve_scenario(path: str | Path) -> Path:
 def load_raw(path: str | Path | None = None) -> dict[str, Any]:
     """The shipped defaults with a scenario file's keys merged over them (not validated).
 
-    ``path`` may name a shipped scenario (:func:`resolve_scenario`).
+    ``path`` may name a shipped scenario (:func:`resolve_scenario`). The file's [drives]
+    and [robot] values are also the controllers' belief where its [controller_model]
+    does not say otherwise.
     """
     raw = default_raw()
     if path is not None:
@@ -597,7 +648,24 @@ def load_raw(path: str | Path | None = None) -> dict[str, Any]:
                 raw[key] = {**raw[key], **value}
             else:
                 raw[key] = value
+        _nominal_belief(raw, user)
     return raw
+
+
+def _nominal_belief(raw: dict[str, Any], user: dict[str, Any]) -> None:
+    """The file's own [drives]/[robot] values are its nominal ones: a [controller_model] key
+    the file does not give takes them (overrides applied later change the truth only)."""
+    belief = raw.get("controller_model")
+    if not isinstance(belief, dict):
+        return
+    given = user.get("controller_model")
+    given = given if isinstance(given, dict) else {}
+    belief = dict(belief)
+    for key, (section, source) in BELIEF_SOURCES.items():
+        table = user.get(section)
+        if key not in given and isinstance(table, dict) and source in table:
+            belief[key] = table[source]
+    raw["controller_model"] = belief
 
 
 def parameter_table() -> str:

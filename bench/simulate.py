@@ -104,8 +104,8 @@ def run_direct(scenario: Scenario, controller: str, *, plant: Plant | None = Non
     wall0 = time.perf_counter()
     plant = plant if plant is not None else Plant(scenario)
     trajectory = desired_trajectory(scenario.motion.spec)  # shared by repeated runs
-    law = WheelController(controller, scenario.robot.geometry, scenario.drives.model,
-                          scenario.control.config)
+    belief = scenario.controller_model  # the controllers' model; the plant has the truth
+    law = WheelController(controller, belief.geometry, belief.drive, scenario.control.config)
     estimator = estimator if estimator is not None else IdealEstimator()
     Ts = scenario.control.Ts
     n = run_steps(trajectory, Ts)
