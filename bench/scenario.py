@@ -99,6 +99,9 @@ class Ground:
     patches: tuple[GroundPatch, ...] = _p(
         "-", "[[ground.patches]]: ground properties by position, later patches over earlier "
         "ones (docs/TERRAIN.md)")
+    spin_model: str = _p("-", '"paper": mu_k Fz rho sgn(Omega) on top of the sliding forces '
+                         '(the reproduction); "shared": the moment falls as the patch slides '
+                         "translationally (docs/MODEL_NOTES.md)")
 
 
 @dataclass(frozen=True)
@@ -321,6 +324,8 @@ PATCHES = ("ground", "patches")
 """The list of ground patches (tables; indexed from 0 in overrides: ground.patches[0].mu_s)."""
 EVENT_LISTS = {("gnss", "dropouts"): 2, ("gnss", "outliers"): 3}  # key -> numbers per event
 INTEGER_KEYS = {("drives", "encoder_increments"), ("sim", "substeps")}
+CHOICE_KEYS = {("ground", "spin_model"): ("paper", "shared")}
+"""Keys that take one of a few words."""
 _ELEMENT = re.compile(r"^(\w+)\[(\d+)\]$")
 
 
@@ -361,6 +366,12 @@ def _build_section(name: str, cls: type, raw: Any) -> Any:
         if fname not in raw:
             raise ScenarioError(f"missing key {key}")
         value = raw[fname]
+        if (name, fname) in CHOICE_KEYS:
+            choices = CHOICE_KEYS[(name, fname)]
+            if value not in choices:
+                raise ScenarioError(f"{key} must be one of {', '.join(choices)}, got {value!r}")
+            values[fname] = value
+            continue
         if (name, fname) in EVENT_LISTS:
             width = EVENT_LISTS[(name, fname)]
             if not isinstance(value, list) or not all(

@@ -13,7 +13,8 @@ fixed one: it goes to zero in place. For each radius the table gives:
 
 - the voltages, the steady yaw rate and speed, x_ICR = -v_y/Omega (how far
   ahead of A the turn centre lies);
-- the driving torque of each side (sum of its two wheels, eta n k_m i) and
+- the driving torque of each side (sum of its two wheels, the gear's output:
+  eta n k_m i motoring, n k_m i/eta back-driven) and
   their ratio outer/inner (negative: the inner side brakes);
 - the slip of each side: the mean slip ratio lambda and slip velocity
   s_x = v_ix - r omega of its two wheels;

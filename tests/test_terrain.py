@@ -12,6 +12,7 @@ import pytest
 
 from bench import plots
 from bench.campaign.plan import Campaign, CampaignError, parse_key, parse_vary
+from bench.plant.constants import P_NPATCH
 from bench.plant.dynamics import N_STATE, VCX, W0, X, Y, rhs
 from bench.plant.loads import normal_forces, patch_radii
 from bench.plant.patches import ground_at, patch_weight, signed_distance, smooth_step
@@ -113,18 +114,19 @@ def test_shipped_scenarios_are_found_by_name() -> None:
 def test_signed_distance_and_the_blend_across_an_edge() -> None:
     P = packed({"x_min": 0.0, "x_max": 1.0, "y_min": 0.0, "y_max": 1.0, "mu_s": 0.5,
                 "mu_k": 0.4})
-    start = 51 + 11  # count, then the patch header
+    FIRST = P_NPATCH + 1  # after the count
+    start = FIRST + 11  # the patch header
     assert signed_distance(P, start, 4, 0.5, 0.5) == pytest.approx(0.5)
     assert signed_distance(P, start, 4, 2.0, 0.5) == pytest.approx(-1.0)
     assert signed_distance(P, start, 4, 1.0, 0.3) == pytest.approx(0.0, abs=1e-15)
     width = 0.05
-    assert patch_weight(P, 51, 1.0, 0.5, width) == pytest.approx(0.5)  # half on, at the edge
-    assert patch_weight(P, 51, 1.0 - width / 2, 0.5, width) == pytest.approx(1.0, abs=1e-12)
-    assert patch_weight(P, 51, 1.0 + width / 2, 0.5, width) == pytest.approx(0.0, abs=1e-12)
-    assert patch_weight(P, 51, 1.0 - 0.6 * width, 0.5, width) == 1.0  # fully on
-    assert patch_weight(P, 51, 1.0 + 0.6 * width, 0.5, width) == 0.0
+    assert patch_weight(P, FIRST, 1.0, 0.5, width) == pytest.approx(0.5)  # half on, at the edge
+    assert patch_weight(P, FIRST, 1.0 - width / 2, 0.5, width) == pytest.approx(1.0, abs=1e-12)
+    assert patch_weight(P, FIRST, 1.0 + width / 2, 0.5, width) == pytest.approx(0.0, abs=1e-12)
+    assert patch_weight(P, FIRST, 1.0 - 0.6 * width, 0.5, width) == 1.0  # fully on
+    assert patch_weight(P, FIRST, 1.0 + 0.6 * width, 0.5, width) == 0.0
     xs = np.linspace(0.9, 1.1, 2001)
-    w = np.array([patch_weight(P, 51, float(x), 0.5, width) for x in xs])
+    w = np.array([patch_weight(P, FIRST, float(x), 0.5, width) for x in xs])
     assert np.all(np.diff(w) <= 0)  # monotone from inside to outside
     slope = np.diff(w) / np.diff(xs)
     assert np.max(np.abs(np.diff(slope))) < 0.5  # no kink: the slope is continuous

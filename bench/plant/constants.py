@@ -22,17 +22,18 @@ G = 9.81
 
 SCALARS = ("m", "I_z", "I_w", "r", "b", "h", "x_C", "y_C", "k_z", "L", "W", "f_r", "C_s",
            "C_alpha", "eps_r", "v_eps", "k_spin", "k_roll", "R_a", "L_a", "k_m", "k_e", "n",
-           "eta", "U_max", "I_max")
+           "eta", "U_max", "I_max", "spin_shared")
 """The scalar fields, in the order of the packed array."""
 WHEEL_VALUES = ("wheel_x", "wheel_y", "dx", "dy", "mu_s", "mu_k")
 """The per-wheel fields (four values each), after the scalars."""
 
 (P_M, P_IZ, P_IW, P_R, P_B, P_H, P_XC, P_YC, P_KZ, P_L, P_W, P_FR, P_CS, P_CALPHA, P_EPSR,
- P_VEPS, P_KSPIN, P_KROLL, P_RA, P_LA, P_KM, P_KE, P_N, P_ETA, P_UMAX, P_IMAX) = range(26)
-P_WX, P_WY, P_DX, P_DY, P_MUS, P_MUK = range(26, 50, 4)
-P_NPATCH = 50
+ P_VEPS, P_KSPIN, P_KROLL, P_RA, P_LA, P_KM, P_KE, P_N, P_ETA, P_UMAX, P_IMAX,
+ P_SPIN_SHARED) = range(27)
+P_WX, P_WY, P_DX, P_DY, P_MUS, P_MUK = range(27, 51, 4)
+P_NPATCH = 51
 """The number of ground patches; their data follows (bench.plant.patches)."""
-N_PARAM = 51
+N_PARAM = 52
 """Length of the packed constants without patches (a scenario's array may be longer)."""
 
 
@@ -73,6 +74,7 @@ class PlantConstants:
     U_max: float
     I_max: float
     patches: tuple[GroundPatch, ...] = ()
+    spin_shared: float = 0.0  # 1.0: ground.spin_model = "shared" (tyre.spin_torque_shared)
 
     @cached_property
     def packed(self) -> np.ndarray:
@@ -108,4 +110,5 @@ class PlantConstants:
             v_eps=gr.v_eps, k_spin=gr.sign_k_spin, k_roll=gr.sign_k_roll,
             R_a=dr.R_a, L_a=dr.L_a, k_m=dr.k_m, k_e=dr.k_e, n=dr.n, eta=dr.eta,
             U_max=dr.U_max, I_max=dr.I_max, patches=gr.patches,
+            spin_shared=1.0 if gr.spin_model == "shared" else 0.0,
         )

@@ -50,6 +50,7 @@ from bench.plant.constants import (
     P_NPATCH,
     P_R,
     P_RA,
+    P_SPIN_SHARED,
     P_UMAX,
     P_VEPS,
     P_WX,
@@ -68,7 +69,9 @@ from bench.plant.tyre import (
     slip_angle_tan,
     slip_ratio,
     slip_speed,
+    spin_share,
     spin_torque,
+    spin_torque_shared,
 )
 
 VCX, VCY, OMEGA = 0, 1, 2
@@ -206,6 +209,7 @@ def rhs_into(P: np.ndarray, y: np.ndarray, u_cmd: np.ndarray, Fz: np.ndarray, rh
     r, v_eps, R_a = P[P_R], P[P_VEPS], P[P_RA]
     k_roll, k_spin = P[P_KROLL], P[P_KSPIN]
     patches = P[P_NPATCH] > 0.0
+    shared_spin = P[P_SPIN_SHARED] != 0.0
     cos_psi, sin_psi = math.cos(y[PSI]), math.sin(y[PSI])
     eta, nk = P[P_ETA], P[P_N] * P[P_KM]
     K_emf = P[P_KE] * P[P_N]
@@ -236,7 +240,10 @@ def rhs_into(P: np.ndarray, y: np.ndarray, u_cmd: np.ndarray, Fz: np.ndarray, rh
         tan_a = slip_angle_tan(vjx, vjy, rw, v_eps)
         mu = friction(mu_s, mu_k, eps_r, math.hypot(s_x, vjy))
         Fx, Fy = dugoff(lam, tan_a, mu, fz, C_s, C_alpha)
-        Mz = spin_torque(mu_k, fz, rho[j], Om, k_spin)
+        if shared_spin:
+            Mz = spin_torque_shared(mu_k, fz, rho[j], Om, k_spin, math.hypot(s_x, vjy))
+        else:
+            Mz = spin_torque(mu_k, fz, rho[j], Om, k_spin)
         Mr = rolling_resistance(f_r, r, fz, w, k_roll)
         M, dM_di, dM_dw = gear_torque(eta, nk, cur, w)
         dy[W0 + j] = (M - r * Fx - Mr) * inv_Iw
@@ -317,13 +324,23 @@ def rhs(p: PlantConstants, y, u_cmd, Fz, rho, full: bool = True
 def spin_torque_slope_at(P: np.ndarray, contact: np.ndarray, Fz: np.ndarray, rho: np.ndarray,
                          Omega: float) -> float:
     """d(sum M_z)/dOmega of the smooth-sign spin torque (N m s/rad), with each wheel's
-    kinetic friction from ``contact`` (row CT_MUK of an RHS evaluation)."""
+    kinetic friction from ``contact`` (row CT_MUK of an RHS evaluation); for the shared
+    spin model also the share's slope at the wheel's sliding speed (rows CT_SX, CT_SY)."""
     k_spin = P[P_KSPIN]
     t = math.tanh(k_spin * Omega)
     k = k_spin * (1.0 - t * t)
+    shared_spin = P[P_SPIN_SHARED] != 0.0
     total = 0.0
     for j in range(4):
-        total += contact[CT_MUK, j] * Fz[j] * rho[j] * k
+        if shared_spin:
+            v_s = math.hypot(contact[CT_SX, j], contact[CT_SY, j])
+            g = spin_share(Omega, rho[j], v_s)
+            w = abs(Omega) * rho[j]
+            q = w * w + v_s * v_s + 1e-12
+            dg = rho[j] * (v_s * v_s + 1e-12) / (q * math.sqrt(q))  # d g / d|Omega|
+            total += contact[CT_MUK, j] * Fz[j] * rho[j] * (k * g + abs(t) * dg)
+        else:
+            total += contact[CT_MUK, j] * Fz[j] * rho[j] * k
     return total
 
 

@@ -120,6 +120,29 @@ def spin_torque(mu_k: float, Fz: float, rho: float, Omega: float, k_sign: float)
     return mu_k * Fz * rho * smooth_sign(Omega, k_sign)
 
 
+SPIN_SPEED_FLOOR = 1e-6
+"""m/s: keeps the shared spin model's ratio defined at standstill (where tanh is 0 anyway)."""
+
+
+@kernel
+def spin_share(Omega: float, rho: float, v_slide: float) -> float:
+    """The rotational share of a patch's sliding, |Omega| rho / sqrt((Omega rho)^2 + v_s^2).
+
+    1 for a pure spin, about |Omega| rho / v_s once the patch slides translationally much
+    faster than it spins (docs/MODEL_NOTES.md, "Spin torque: the shared model").
+    """
+    w = abs(Omega) * rho
+    return w / math.sqrt(w * w + v_slide * v_slide + SPIN_SPEED_FLOOR * SPIN_SPEED_FLOOR)
+
+
+@kernel
+def spin_torque_shared(mu_k: float, Fz: float, rho: float, Omega: float, k_sign: float,
+                       v_slide: float) -> float:
+    """Spin torque sharing the friction budget with the patch's translational sliding
+    ``v_slide`` (m/s): the paper's mu_k Fz rho sgn_a(Omega) times :func:`spin_share`."""
+    return mu_k * Fz * rho * smooth_sign(Omega, k_sign) * spin_share(Omega, rho, v_slide)
+
+
 @kernel
 def rolling_resistance(f_r: float, r: float, Fz: float, omega: float, k_sign: float) -> float:
     """Rolling resistance torque M_r = f_r r Fz sgn_a(omega) (N m)."""
