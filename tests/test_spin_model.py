@@ -81,12 +81,18 @@ def test_the_shared_model_takes_less_spin_friction_and_the_ledger_closes() -> No
     assert 0.0 < ls["spin_friction"] < 0.5 * lp["spin_friction"]  # the patches slide
     assert shared.snapshot().Omega > paper.snapshot().Omega  # less yaw resistance
     # the torque the kernel applies is the shared form at the wheel's sliding speed
+    from bench.plant.loads import patch_radii
+
     s = shared.snapshot()
-    _, c = rhs(shared.p, shared.y, [-12, 12, -12, 12], shared._Fz, shared._rho)
+    Fz = list(s.Fz)
+    rho = patch_radii(shared.p, Fz)
+    _, c = rhs(shared.p, shared.y, [-12, 12, -12, 12], Fz, rho)
     for j in range(4):
-        want = spin_torque_shared(c.mu_k[j], shared._Fz[j], shared._rho[j], s.Omega,
-                                  shared.p.k_spin, math.hypot(c.s_x[j], c.s_y[j]))
+        want = spin_torque_shared(c.mu_k[j], Fz[j], rho[j], s.Omega, shared.p.k_spin,
+                                  math.hypot(c.s_x[j], c.s_y[j]))
         assert c.Mz[j] == pytest.approx(want, rel=1e-12)
+        paper_value = spin_torque(c.mu_k[j], Fz[j], rho[j], s.Omega, shared.p.k_spin)
+        assert 0.05 * paper_value < c.Mz[j] < 0.9 * paper_value  # shared, not zero
 
 
 @pytest.mark.slow
