@@ -1,7 +1,8 @@
 """What a wrong belief does: each believed parameter off by +-5/10/15/20 %, controllers A-D.
 
     python benchmarks/model_mismatch.py [--estimator ekf] [--levels 5,10,15,20]
-                                        [--params R_a,k_e,...] [--figure FILE] [--json FILE]
+                                        [--params R_a,k_e,...] [--set KEY=VALUE ...]
+                                        [--figure FILE] [--json FILE]
 
 The plant runs on the scenario's truth ([drives]/[robot]); the controllers on
 [controller_model] (docs/MODEL.md, "What the controllers believe"). One believed
@@ -10,7 +11,9 @@ nominal, and A-D fly the paper manoeuvre in the direct loop (with the EKF and si
 sensors by default, as `make demo`; ``--estimator ideal`` for the estimator's truth).
 For every run it prints the wheel-speed tracking eps_omega, the path's worst deviation
 e_p,max and the energy E, and the eps_omega ranking; ``paper`` marks a ranking where B
-and D are the two worst wheel-speed trackers, as the paper found.
+and D are the two worst wheel-speed trackers, as the paper found. ``--set`` applies
+further overrides to every run (e.g. ``controller_model.I_max=24``: the controllers'
+current clip, which sets the cliff beyond 15 % on k_e).
 
 A and B use the drive belief only through their voltage clamp (U_max) and the belief
 geometry through the inverse kinematics (wheel_radius, track); C and D use all of it.
@@ -56,12 +59,14 @@ def paper_order(order: str) -> bool:
     return set(order[2:]) == {"B", "D"}
 
 
-def sweep(params: Sequence[str], levels: Sequence[float], estimator: str
-          ) -> dict[str, Any]:
-    """Nominal row, then one row per (parameter, signed level)."""
+def sweep(params: Sequence[str], levels: Sequence[float], estimator: str,
+          extra: Sequence[str] = ()) -> dict[str, Any]:
+    """Nominal row, then one row per (parameter, signed level); ``extra``: overrides of
+    every run."""
     nominal_sc = load_scenario()
-    out: dict[str, Any] = {"estimator": estimator, "levels": list(levels), "rows": []}
-    base = {c: run_one([], c, estimator) for c in CONTROLLERS}
+    out: dict[str, Any] = {"estimator": estimator, "levels": list(levels), "rows": [],
+                           "set": list(extra)}
+    base = {c: run_one(list(extra), c, estimator) for c in CONTROLLERS}
     out["nominal"] = base
     print(f"nominal: eps_omega order {ranking(base)}  "
           + "  ".join(f"{c}: {base[c]['eps_omega']:.3f} rad, {base[c]['e_p_max']:.3f} m, "
@@ -73,7 +78,7 @@ def sweep(params: Sequence[str], levels: Sequence[float], estimator: str
         for lev in levels:
             value = nominal * (1.0 + lev)
             try:
-                row = {c: run_one([f"controller_model.{p}={value!r}"], c, estimator)
+                row = {c: run_one([*extra, f"controller_model.{p}={value!r}"], c, estimator)
                        for c in CONTROLLERS}
             except ScenarioError as exc:  # e.g. eta above 1
                 print(f"{p:>12} {lev * 100:+5.0f}%  skipped: {exc}")
@@ -128,6 +133,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--estimator", default="ekf", choices=("ekf", "ideal"))
     ap.add_argument("--levels", default="5,10,15,20", help="percent, each taken + and -")
     ap.add_argument("--params", default=",".join(PARAMS))
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override of every run, e.g. controller_model.I_max=24")
     ap.add_argument("--figure", help="write the figure (PNG)")
     ap.add_argument("--json", help="write every figure as JSON")
     args = ap.parse_args(argv)
@@ -141,7 +148,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"model_mismatch.py: error: unknown --params/--levels {bad} (params: "
               f"{', '.join(PARAMS)})", file=sys.stderr)
         return 2
-    result = sweep(params, levels, args.estimator)
+    try:
+        load_scenario(overrides=args.set)
+    except ScenarioError as exc:
+        print(f"model_mismatch.py: error: {exc}", file=sys.stderr)
+        return 2
+    result = sweep(params, levels, args.estimator, args.set)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=1)
