@@ -94,7 +94,7 @@ def sweep(params: Sequence[str], levels: Sequence[float], estimator: str,
 
 
 def figure(result: dict[str, Any], path: str) -> None:
-    """Rows: eps_omega, e_p,max, E; columns: parameters; one line per controller."""
+    """Rows: eps_omega, e_p,max (log scale), E; columns: parameters; a line per controller."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -114,6 +114,8 @@ def figure(result: dict[str, Any], path: str) -> None:
                 pts = sorted(zip(x, y, strict=True))
                 ax.plot([a for a, _ in pts], [b for _, b in pts], marker=".", label=c)
             ax.axvline(0.0, color="0.8", lw=0.8)
+            if idx != "E":
+                ax.set_yscale("log")  # a wrong k_e takes C/D from 0.1 to 60 rad
             if i == 0:
                 ax.set_title(f"{p} believed")
             if i == len(INDEXES) - 1:
