@@ -46,7 +46,8 @@ COLUMNS: dict[str, tuple[str, Column]] = {
     "sx{j}": (TRUTH, Column("m/s", "longitudinal slip velocity v_ix - r omega_i")),
     "lam{j}": (TRUTH, Column("-", "slip ratio, in [-1, 1], > 0 while driving")),
     "alpha{j}": (TRUTH, Column("rad", "slip angle")),
-    "M{j}": (TRUTH, Column("N m", "driving torque at the wheel, eta n k_m i")),
+    "M{j}": (TRUTH, Column("N m", "driving torque at the wheel, eta n k_m i motoring, "
+                                  "n k_m i/eta back-driven")),
     "P{j}": (TRUTH, Column("W", "electric power |u i|")),
     "E{j}": (TRUTH, Column("J", "electric energy, the integral of |u i| since the start")),
     "ax": (TRUTH, Column("m/s^2", "inertial acceleration of the centre of mass, x of {A}")),

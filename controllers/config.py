@@ -49,7 +49,8 @@ class DriveModel:
 
     @property
     def torque_per_amp(self) -> float:
-        """Wheel torque per motor ampere, eta*n*k_m (N m/A)."""
+        """Wheel torque per motor ampere while motoring, eta*n*k_m (N m/A; back-driven:
+        n*k_m/eta)."""
         return self.eta * self.n * self.k_m
 
     @property
