@@ -330,7 +330,11 @@ def test_fatal_faults_end_in_a_safe_stop_within_3_sync_periods(sc, case, tmp_pat
 
 
 def test_overtemperature_trips_where_the_thermal_model_crosses_155_degrees(sc) -> None:
-    res, fr = run_with_faults(sc, "B", [parse_option("overtemp:drive=1,start=0.05")],
+    """On drive 4, the outer rear wheel of the left arc (heavier axle): it carries the most
+    current. (The inner side is back-driven in the arc and, with the gear's directional
+    efficiency, needs eta^2 of the current for its braking torque: drive 1 peaks at
+    154.93 degrees from 154.9 and never trips.)"""
+    res, fr = run_with_faults(sc, "B", [parse_option("overtemp:drive=4,start=0.05")],
                               interface="skidbench")
     rec = res.metrics["faults"][0]
     assert "EMCY 0x4310" in res.outcome.reason

@@ -54,7 +54,7 @@ STANDARD_FAULTS: tuple[tuple[str, str], ...] = (
     ("bus_off", "bus_off:node=robot,start=0.2"),
     ("heartbeat_loss", "heartbeat_loss:start=0.1"),
     ("emcy_overcurrent", "emcy_overcurrent:drive=2,start=0.2"),
-    ("overtemp", "overtemp:drive=1,start=0.05"),
+    ("overtemp", "overtemp:drive=4,start=0.05"),  # the outer rear drive of the left arc
     ("encoder_glitch", "encoder_glitch:drive=3,counts=2000,start=0.2,end=0.205"),
     ("encoder_loss", "encoder_loss:drive=4,start=0.2"),
     ("supply_sag", "supply_sag:U_oc=8,R_i=0.5"),
