@@ -427,5 +427,22 @@ def test_a_direct_comparison_leaves_no_bus_trace_behind(tmp_path, monkeypatch) -
         assert _names(out / letter) == {"metrics.json", "timeseries.csv", "summary.json"}
 
 
+
+def test_a_pool_worker_dies_quietly_on_sigterm_whatever_handler_it_forked_with() -> None:
+    """Workers fork with the parent's SIGTERM handler (KeyboardInterrupt, while the matrix
+    runs): the worker set-up puts SIGTERM back to its default, so an idle worker that
+    stop_pool terminates prints no traceback (it did, under load, in the SIGINT case)."""
+    script = (
+        "import signal, sys\n"
+        "from bench.campaign.cli import sigterm_as_interrupt\n"
+        "from bench.faults.matrix import _worker_signals\n"
+        "with sigterm_as_interrupt():\n"
+        "    _worker_signals()\n"
+        "    print(signal.getsignal(signal.SIGTERM) is signal.SIG_DFL,\n"
+        "          signal.getsignal(signal.SIGINT) is signal.SIG_IGN)\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=60)
+    assert (done.returncode, done.stdout.split()) == (0, ["True", "True"]), done.stderr
+
 if __name__ == "__main__":  # pragma: no cover
     pytest.main([__file__])

@@ -196,12 +196,17 @@ PR_SET_PDEATHSIG = 1
 
 def _worker_signals() -> None:
     """A pool worker ignores Ctrl-C (the terminal's goes to the whole process group): the
-    parent decides, and stops the workers itself (:func:`stop_pool`). On Linux a worker
-    is killed when the parent dies (SIGKILL included), so none is orphaned."""
+    parent decides, and stops the workers itself (:func:`stop_pool`). SIGTERM is the
+    default again: a worker forks with the parent's handler, which turns SIGTERM into
+    KeyboardInterrupt (:func:`bench.campaign.cli.sigterm_as_interrupt`), and an idle
+    worker would die printing its traceback; a lockstep run in a worker installs its own
+    handler for its control cycles. On Linux a worker is killed when the parent dies
+    (SIGKILL included), so none is orphaned."""
     import ctypes
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     with contextlib.suppress(OSError, AttributeError):  # not Linux: stop_pool only
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
