@@ -19,29 +19,29 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-import dbc
-from bench.estimator_scoring import estimator_metrics
-from bench.metrics import quality_indexes
-from bench.robot import EmulatedRobot, RobotNode, RobotOptions
-from bench.scenario import Scenario
-from bench.simulate import run_steps
-from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
-from canbus.busload import database_bitrate
-from canbus.interfaces import (
+from skidbench.bench.estimator_scoring import estimator_metrics
+from skidbench.bench.metrics import quality_indexes
+from skidbench.bench.robot import EmulatedRobot, RobotNode, RobotOptions
+from skidbench.bench.scenario import Scenario
+from skidbench.bench.simulate import run_steps
+from skidbench.bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
+from skidbench.canbus.busload import database_bitrate
+from skidbench.canbus.interfaces import (
     DEFAULT_CHANNELS,
     BusSettings,
     check_interface,
     lockstep_options,
     open_bus,
 )
-from canbus.port import UNREADABLE, CanPort
-from canbus.trace import SIM_EPOCH, TraceWriter
-from controllers.estimator import Estimator, IdealEstimator
-from controllers.node import CONTROL_LOG_COLUMNS, ControllerNode, NodeConfig, Outcome
-from controllers.realtime import realtime_thread
-from controllers.trajectory import desired_trajectory
-from controllers.wheel_law import WheelController
+from skidbench.canbus.port import UNREADABLE, CanPort
+from skidbench.canbus.trace import SIM_EPOCH, TraceWriter
+from skidbench.controllers.estimator import Estimator, IdealEstimator
+from skidbench.controllers.node import CONTROL_LOG_COLUMNS, ControllerNode, NodeConfig, Outcome
+from skidbench.controllers.realtime import realtime_thread
+from skidbench.controllers.trajectory import desired_trajectory
+from skidbench.controllers.wheel_law import WheelController
+
+from skidbench import dbc
 
 MODES = ("lockstep", "realtime")
 START_STOP_ROWS = 64
@@ -319,7 +319,7 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
     """Run controller ``letter`` against the emulated robot over one bus, in this process.
 
     ``interface``: a python-can interface name (``channel``, ``bitrate`` as given,
-    no configuration read) or resolved :class:`canbus.interfaces.BusSettings`.
+    no configuration read) or resolved :class:`skidbench.canbus.interfaces.BusSettings`.
     ``trace_path`` / ``robot_trace_path``: what the controller / the emulated robot
     saw, in the format of the file name (``.log``, ``.asc``, ``.blf``, ...).
     Ctrl-C ends the run after the controller's safe stop; the result then carries
@@ -329,7 +329,7 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
 
     ``estimator``: an estimator object; None is the ideal one (the low-level default
     of the tests and benchmarks). The CLI's and the Python API's default is the EKF:
-    :func:`bench.runs.bus_run` and :func:`skidbench.run` build it.
+    :func:`skidbench.bench.runs.bus_run` and :func:`skidbench.run` build it.
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (choose lockstep or realtime)")
@@ -445,7 +445,7 @@ class LockstepStop:
     def checking(self, progress: Callable[[int, int], None] | None
                  ) -> Callable[[int, int], None]:
         """The per-cycle callback: ends the run once a signal came, then ``progress``."""
-        from controllers.node import StopRun
+        from skidbench.controllers.node import StopRun
 
         def on_cycle(k: int, n: int) -> None:
             if self.signum is not None:

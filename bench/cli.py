@@ -12,14 +12,14 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from bench.campaign import cli as campaign_cli
-from bench.estimator_choice import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
-from bench.outputs import out_dir, write_json, write_text
-from bench.plant.plant import Plant
-from bench.scenario import Scenario, ScenarioError, load_scenario, parameter_table
-from bench.sensors import make_sensors
-from bench.table import format_csv, format_markdown, format_text
-from bench.timeseries import PLANT_COLUMNS, Recorder, plant_row
+from skidbench.bench.campaign import cli as campaign_cli
+from skidbench.bench.estimator_choice import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
+from skidbench.bench.outputs import out_dir, write_json, write_text
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.scenario import Scenario, ScenarioError, load_scenario, parameter_table
+from skidbench.bench.sensors import make_sensors
+from skidbench.bench.table import format_csv, format_markdown, format_text
+from skidbench.bench.timeseries import PLANT_COLUMNS, Recorder, plant_row
 
 CONTROLLERS = ("A", "B", "C", "D")
 DEBUG_ENV = "SKIDBENCH_DEBUG"
@@ -38,8 +38,8 @@ def _scenario(args: argparse.Namespace, manoeuvre: bool = False) -> Scenario:
     if getattr(args, "fault", None):
         sc = _with_cli_faults(sc, args.fault)
     if manoeuvre:
-        from bench.simulate import run_steps
-        from controllers.trajectory import desired_trajectory
+        from skidbench.bench.simulate import run_steps
+        from skidbench.controllers.trajectory import desired_trajectory
 
         # TrajectoryError, ScenarioError: bad input, before anything runs
         run_steps(desired_trajectory(sc.motion.spec), sc.control.Ts)
@@ -50,7 +50,7 @@ def _with_cli_faults(sc: Scenario, options: list[str]) -> Scenario:
     """The scenario with the --fault options after its own [[faults]]."""
     import dataclasses
 
-    from bench.faults.spec import FaultError, parse_option
+    from skidbench.bench.faults.spec import FaultError, parse_option
 
     try:
         specs = tuple(parse_option(text) for text in options)
@@ -62,8 +62,8 @@ def _with_cli_faults(sc: Scenario, options: list[str]) -> Scenario:
 def _check_faults(sc: Scenario, codec: Any, bitrate: int | None = None) -> None:
     """Every fault's target against the DBC and its parameters (an injecting fault within
     what the wire carries at ``bitrate``), before --out is touched."""
-    from bench.faults.inject import check_faults
-    from bench.faults.spec import FaultError
+    from skidbench.bench.faults.inject import check_faults
+    from skidbench.bench.faults.spec import FaultError
 
     try:
         check_faults(sc.faults, sc, codec, bitrate)
@@ -76,7 +76,7 @@ def _fault_run(sc: Scenario, codec: Any, side: str, bitrate: int | None = None
     """(scenario with its GNSS faults, FaultRun or None) for one node alone on the bus."""
     if not sc.faults:
         return sc, None
-    from bench.faults.inject import FaultRun, scenario_with_faults
+    from skidbench.bench.faults.inject import FaultRun, scenario_with_faults
 
     _check_faults(sc, codec, bitrate)
     sc = scenario_with_faults(sc, sc.faults)
@@ -139,7 +139,7 @@ def _check_controller(letter: str) -> str:
 
 def _codec(args: argparse.Namespace):
     """The DBC codec: the packaged granite.dbc or --dbc FILE."""
-    import dbc
+    from skidbench import dbc
 
     path = getattr(args, "dbc", None)
     if not path:
@@ -162,7 +162,7 @@ def _bitrate(text: str) -> int:
 
 def _bus_settings(args: argparse.Namespace):
     """The bus from the options, then python-can's configuration, then the default."""
-    from canbus.interfaces import resolve
+    from skidbench.canbus.interfaces import resolve
 
     return resolve(args.interface, args.channel, args.bitrate, args.can_config,
                    default=args.default_interface)
@@ -179,7 +179,7 @@ def _alone_on_the_bus(settings: Any, node: str) -> Any:
 
 
 def _bus_label(settings: Any, mode: str) -> str:
-    from canbus.interfaces import FAST_INTERFACE
+    from skidbench.canbus.interfaces import FAST_INTERFACE
 
     fast = " (in-process)" if (
         settings.interface == FAST_INTERFACE) else ""
@@ -188,7 +188,7 @@ def _bus_label(settings: Any, mode: str) -> str:
 
 def _check_trace_name(path: str) -> str:
     """A trace file name whose format python-can writes (checked before anything runs)."""
-    from canbus.trace import trace_format
+    from skidbench.canbus.trace import trace_format
 
     trace_format(path)
     return path
@@ -337,7 +337,7 @@ def _status(outcome: Any, timing: dict[str, Any] | None) -> dict[str, Any]:
 
 def _tell(letter: str, metrics: dict[str, Any]) -> None:
     """The notes, the degraded warning and why a run stopped: one line each, on stderr."""
-    from bench.can_run import degraded_warning
+    from skidbench.bench.can_run import degraded_warning
 
     for note in metrics.get("notes", []):
         print(f"skidbench: note: controller {letter}: {note}", file=sys.stderr)
@@ -363,7 +363,7 @@ def _print_indexes(letter: str, metrics: dict[str, Any], planned: float) -> None
 def _bus_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path, settings: Any,
              codec: Any, trace: Path):
     """One controller over the bus in this process; returns (metrics, BusRun)."""
-    from bench.faults.run import run_with_faults
+    from skidbench.bench.faults.run import run_with_faults
 
     show = _progress(args.quiet, f"controller {letter}")
     progress = None
@@ -398,7 +398,7 @@ def _now() -> str:
 
 
 def _direct_run(args: argparse.Namespace, sc: Scenario, letter: str, out: Path):
-    from bench.simulate import run_direct
+    from skidbench.bench.simulate import run_direct
 
     sensors = make_sensors(sc) if args.estimator == "ekf" else None
     started = _now()
@@ -430,7 +430,7 @@ def _one_here(args: argparse.Namespace, sc: Scenario, letter: str, out: Path,
               bus: tuple | None) -> tuple[dict, int, dict]:
     """:func:`_one`, then the earlier run's files it did not rewrite removed from ``out``
     (a result directory holds one run's files: no old trace beside a direct run's)."""
-    from bench.outputs import earlier_run_files, remove_stale
+    from skidbench.bench.outputs import earlier_run_files, remove_stale
 
     earlier = earlier_run_files(out)
     result = _one(args, sc, letter, out, bus)
@@ -455,8 +455,8 @@ def _prepare_bus(args: argparse.Namespace) -> tuple[Any, Any] | None:
 
 # ------------------------------------------------------------------------ commands
 def _planned_seconds(sc: Scenario) -> float:
-    from bench.simulate import run_steps
-    from controllers.trajectory import desired_trajectory
+    from skidbench.bench.simulate import run_steps
+    from skidbench.controllers.trajectory import desired_trajectory
 
     return run_steps(desired_trajectory(sc.motion.spec), sc.control.Ts) * sc.control.Ts
 
@@ -546,8 +546,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         if interrupted:
             print("skidbench: interrupted", file=sys.stderr)
         return worst
-    from bench.report import write_report
-    from controllers.trajectory import desired_trajectory
+    from skidbench.bench.report import write_report
+    from skidbench.controllers.trajectory import desired_trajectory
 
     meta = {"params": sc.to_dict(), "loop": loop,
             "wall time per controller (s)": {k: round(v, 2) for k, v in walls.items()},
@@ -569,8 +569,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_plant(args: argparse.Namespace) -> int:
     import asyncio
 
-    from bench.can_run import open_trace, serve_plant
-    from canbus.interfaces import open_bus
+    from skidbench.bench.can_run import open_trace, serve_plant
+    from skidbench.canbus.interfaces import open_bus
 
     sc = _scenario(args)
     codec = _codec(args)
@@ -604,16 +604,16 @@ def cmd_plant(args: argparse.Namespace) -> int:
 def cmd_controller(args: argparse.Namespace) -> int:
     import asyncio
 
-    from bench.can_run import (
+    from skidbench.bench.can_run import (
         bus_metrics,
         open_trace,
         port_summary,
         serve_controller,
         timing_summary,
     )
-    from bench.estimator_scoring import estimator_metrics
-    from canbus.interfaces import open_bus
-    from controllers.node import CONTROL_LOG_COLUMNS, Outcome
+    from skidbench.bench.estimator_scoring import estimator_metrics
+    from skidbench.canbus.interfaces import open_bus
+    from skidbench.controllers.node import CONTROL_LOG_COLUMNS, Outcome
 
     sc = _scenario(args, manoeuvre=True)
     letter = _check_controller(args.controller)
@@ -630,7 +630,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     path = chosen if chosen is not None else (out / DEFAULT_TRACE if out else None)
     if path is not None:
         _out(path.parent)  # a directory below --out is made with it
-    from bench.outputs import earlier_run_files
+    from skidbench.bench.outputs import earlier_run_files
 
     earlier = earlier_run_files(out) if out is not None else set()
     bus = open_bus(settings)  # BusError: one line, before any trace file is made
@@ -677,7 +677,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     if out is not None:
         log.write_csv(out / "timeseries.csv")
         write_json(out / "metrics.json", metrics)
-        from bench.outputs import remove_stale
+        from skidbench.bench.outputs import remove_stale
 
         remove_stale(earlier, [out / "timeseries.csv", out / "metrics.json", path])
     _tell(letter, metrics)
@@ -700,7 +700,7 @@ def _voltages(text: str) -> list[float]:
 
 
 def cmd_openloop(args: argparse.Namespace) -> int:
-    from bench.simulate import check_run_length
+    from skidbench.bench.simulate import check_run_length
 
     sc = _scenario(args)
     u = _voltages(args.voltage)
@@ -756,7 +756,7 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 def cmd_busload(args: argparse.Namespace) -> int:
     """Bus load of the DBC's frames at ``--rate`` Hz: warn above 50 %, fail above 100 %."""
-    from canbus.busload import compute_busload, format_table
+    from skidbench.canbus.busload import compute_busload, format_table
 
     try:
         rate = float(args.rate)
@@ -784,7 +784,7 @@ def cmd_busload(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Recompute the indexes from a trace in any format python-can reads."""
-    from bench.replay import replay_trace, write_replay
+    from skidbench.bench.replay import replay_trace, write_replay
 
     trace = Path(args.trace)
     if not trace.is_file():
@@ -802,7 +802,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise UsageError(f"{trace}: {info['frames']} frames but no control cycle (needs SYNC "
                          "frames and at least two cycles with the controller's frames)")
     out = _out(args.out)
-    from bench.outputs import earlier_run_files, remove_stale
+    from skidbench.bench.outputs import earlier_run_files, remove_stale
 
     earlier = earlier_run_files(out)
     write_replay(out, metrics, series)
@@ -831,9 +831,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from bench import sweep as sw
-    from bench.campaign.cli import sigterm_as_interrupt
-    from bench.campaign.progress import Progress
+    from skidbench.bench import sweep as sw
+    from skidbench.bench.campaign.cli import sigterm_as_interrupt
+    from skidbench.bench.campaign.progress import Progress
 
     plan = sw.plan(args.param, args.values, args.controllers.upper(), args.scenario,
                    args.set or [])
@@ -847,12 +847,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     def runner(sc: Scenario, letter: str) -> dict:
         if bus is None:
-            from bench.simulate import run_direct
+            from skidbench.bench.simulate import run_direct
 
             sensors = make_sensors(sc) if args.estimator == "ekf" else None
             return run_direct(sc, letter, estimator=make_estimator(sc, args.estimator),
                               sensors=sensors).metrics
-        from bench.can_run import run_on_bus
+        from skidbench.bench.can_run import run_on_bus
 
         settings, codec = bus
         res = run_on_bus(sc, letter, interface=settings, mode=args.mode, codec=codec,
@@ -936,7 +936,7 @@ def add_run(sub: Subparsers) -> None:
 
 
 def add_sweep(sub: Subparsers) -> None:
-    from canbus.interfaces import FAST_INTERFACE
+    from skidbench.canbus.interfaces import FAST_INTERFACE
 
     p = _command(sub, "sweep", "A-D over a range of one scenario value", cmd_sweep)
     _add_scenario_args(p)
@@ -1027,7 +1027,7 @@ def add_montecarlo(sub: Subparsers) -> None:
 
 
 def add_faults(sub: Subparsers) -> None:
-    from bench.faults import cli as faults_cli
+    from skidbench.bench.faults import cli as faults_cli
 
     p = _command(sub, "faults", "the standard fault matrix: every fault against every "
                  "controller", faults_cli.cmd_faults)
@@ -1064,12 +1064,12 @@ def _one_line(exc: BaseException) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: exit 0 on success, 2 on bad input, 1 on a failed run or internal error."""
-    from bench.campaign.plan import CampaignError
-    from bench.replay import ReplayError
-    from canbus.interfaces import BusError
-    from canbus.trace import TraceError
-    from controllers.trajectory import TrajectoryError
-    from dbc import DbcError
+    from skidbench.bench.campaign.plan import CampaignError
+    from skidbench.bench.replay import ReplayError
+    from skidbench.canbus.interfaces import BusError
+    from skidbench.canbus.trace import TraceError
+    from skidbench.controllers.trajectory import TrajectoryError
+    from skidbench.dbc import DbcError
 
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")

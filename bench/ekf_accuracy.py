@@ -3,7 +3,7 @@
 Direct loop: plant -> simulated sensors -> EKF -> controller; the EKF never
 sees the truth (EstimatorProbe scores it).
 
-    python -m bench.ekf_accuracy          # accuracy figures on the default manoeuvre
+    python -m skidbench.bench.ekf_accuracy          # accuracy figures on the default manoeuvre
 """
 
 from __future__ import annotations
@@ -11,14 +11,14 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from bench.estimator_choice import ekf_config_for
-from bench.estimator_scoring import EstimatorProbe
-from bench.scenario import Scenario, load_scenario
-from bench.sensors import SimulatedSensors
-from bench.simulate import RunResult, run_direct
-from controllers.ekf import EkfEstimator
-from firmware_model.gnss import GnssConfig
-from firmware_model.imu import ImuConfig
+from skidbench.bench.estimator_choice import ekf_config_for
+from skidbench.bench.estimator_scoring import EstimatorProbe
+from skidbench.bench.scenario import Scenario, load_scenario
+from skidbench.bench.sensors import SimulatedSensors
+from skidbench.bench.simulate import RunResult, run_direct
+from skidbench.controllers.ekf import EkfEstimator
+from skidbench.firmware_model.gnss import GnssConfig
+from skidbench.firmware_model.imu import ImuConfig
 
 
 def probed_run(sc: Scenario, controller: str, *, imu: ImuConfig | None = None,
@@ -46,7 +46,7 @@ def evaluate(sc: Scenario, controller: str, *, imu: ImuConfig | None = None,
 
 def main(argv: list[str] | None = None) -> int:
     """Print the EKF accuracy figures and e_p,max per controller."""
-    ap = argparse.ArgumentParser(prog="python -m bench.ekf_accuracy", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m skidbench.bench.ekf_accuracy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="scenario override, e.g. motion.L1=1")

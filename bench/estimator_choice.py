@@ -12,13 +12,13 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
-from bench.scenario import Scenario
-from controllers.estimator import Estimator, IdealEstimator
-from firmware_model.gnss import GnssConfig
-from firmware_model.imu import ImuConfig
+from skidbench.bench.scenario import Scenario
+from skidbench.controllers.estimator import Estimator, IdealEstimator
+from skidbench.firmware_model.gnss import GnssConfig
+from skidbench.firmware_model.imu import ImuConfig
 
 if TYPE_CHECKING:
-    from controllers.ekf import EkfConfig
+    from skidbench.controllers.ekf import EkfConfig
 
 ESTIMATORS = ("ekf", "ideal")
 DEFAULT_ESTIMATOR = "ekf"
@@ -29,7 +29,9 @@ def make_estimator(scenario: Scenario, kind: str = DEFAULT_ESTIMATOR) -> Estimat
     if kind == "ideal":
         return IdealEstimator()
     if kind == "ekf":
-        from controllers.ekf import EkfEstimator  # filterpy and scipy.stats: 0.7 s to import
+        from skidbench.controllers.ekf import (
+            EkfEstimator,  # filterpy and scipy.stats: 0.7 s to import
+        )
 
         Ts = scenario.control.Ts
         return EkfEstimator(ekf_config_for(scenario.imu.config(Ts), scenario.gnss.config(), Ts))
@@ -39,7 +41,7 @@ def make_estimator(scenario: Scenario, kind: str = DEFAULT_ESTIMATOR) -> Estimat
 def ekf_config_for(i: ImuConfig, g: GnssConfig, Ts: float, imu_sampling: str = "mean",
                    **changes: Any) -> EkfConfig:
     """An EkfConfig whose placement and noise model match these sensor configurations."""
-    from controllers.ekf import EkfConfig
+    from skidbench.controllers.ekf import EkfConfig
 
     cfg = EkfConfig(
         Ts=Ts, imu_x=i.mount_x, imu_y=i.mount_y, gnss_lever_x=g.lever_x,

@@ -14,13 +14,12 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from controllers.config import Geometry
-from controllers.estimator import PlatformEstimate, SensorSample
-from controllers.uncertainty import chi2_quantile
+from skidbench.controllers.config import Geometry
+from skidbench.controllers.estimator import PlatformEstimate, SensorSample
+from skidbench.controllers.uncertainty import chi2_quantile
 
 if TYPE_CHECKING:
-    from controllers.ekf import EkfEstimator
+    from skidbench.controllers.ekf import EkfEstimator
 
 NEES_PROBABILITY = 0.95
 

@@ -102,7 +102,7 @@ DEFAULT_TRACE = "trace.log"
 def earlier_run_files(out: str | Path) -> set[Path]:
     """The files an earlier run left in ``out``: RUN_FILES, the default trace and the trace
     its metrics.json names when it is in ``out`` (each also under its partial name)."""
-    from canbus.trace import partial_path
+    from skidbench.canbus.trace import partial_path
 
     out = Path(out)
     found = {out / name for name in RUN_FILES if (out / name).is_file()}

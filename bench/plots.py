@@ -1,7 +1,7 @@
 """Figures of the paper (5-9) from a run's columns (name -> numpy array), written as PNG.
 
 Every function takes plain column dicts (the ``timeseries.csv`` columns of
-``bench.timeseries``), writes one PNG with the Agg backend and returns its path.
+``skidbench.bench.timeseries``), writes one PNG with the Agg backend and returns its path.
 A panel whose columns are missing (e.g. a replayed trace without Fz) is kept in
 the grid with a note instead of data, so a partial trace never crashes a figure.
 Wheel colours, controller colours and the shading of the manoeuvre phases are
@@ -25,12 +25,11 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
-
-from bench.metrics import INDEX_KEYS, INDEX_UNITS, ranking
-from bench.outputs import atomic_path
-from bench.plant.patches import signed_distance
-from bench.table import LABELS
-from bench.terrain import Outline
+from skidbench.bench.metrics import INDEX_KEYS, INDEX_UNITS, ranking
+from skidbench.bench.outputs import atomic_path
+from skidbench.bench.plant.patches import signed_distance
+from skidbench.bench.table import LABELS
+from skidbench.bench.terrain import Outline
 
 Columns = Mapping[str, np.ndarray]
 Phases = Sequence[tuple[str, float, float]] | None
@@ -336,7 +335,7 @@ def _consistency_panels(ax_z: Axes, ax_n: Axes, cols: Columns, t: np.ndarray, xl
                         phases: Phases) -> None:
     """Normalised errors z = e/σ of v_x, v_y, Ω with the ±1.96 (95 %) bounds, and NEES₃
     with its χ²₃ 95 % bound and its mean 3, each with the run's mean NEES noted."""
-    from bench.estimator_scoring import NEES_PROBABILITY, chi2_bound
+    from skidbench.bench.estimator_scoring import NEES_PROBABILITY, chi2_bound
 
     b1, b3 = math.sqrt(chi2_bound(NEES_PROBABILITY, 1)), chi2_bound(NEES_PROBABILITY, 3)
     ax_z.set_title("(g) normalised errors z = (estimate − truth) / σ", fontsize=10.5)

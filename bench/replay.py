@@ -1,6 +1,6 @@
 """Replay a trace: decode it with the DBC and recompute the quality indexes.
 
-The trace is read as a stream (:mod:`canbus.tracereader`: python-can's readers
+The trace is read as a stream (:mod:`skidbench.canbus.tracereader`: python-can's readers
 and cantools' log parser) and never held: each decoded frame updates the open
 control cycle, and a closed cycle keeps only the few signals the indexes need
 (a fixed row of floats), so memory grows with the run's length on the control
@@ -10,7 +10,7 @@ under a reason. Cycles are grouped by SYNC and rebuilt as two sets of columns
 on the control grid (t = k Ts, k counted from the first cycle that carries the
 controller's CTRL_DESIRED frame):
 
-* the controller's view (what ``bench.can_run.bus_metrics`` uses): the last
+* the controller's view (what ``skidbench.bench.can_run.bus_metrics`` uses): the last
   value of every robot frame received before the controller answered the
   cycle, wheel speeds from VelocityActual. Its indexes go under ``"bus"``.
 * the best reconstruction of the plant truth at each SYNC (the top-level
@@ -42,16 +42,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from skidbench.bench.metrics import INDEX_KEYS, quality_indexes
+from skidbench.bench.outputs import write_json
+from skidbench.bench.scenario import Scenario, load_scenario
+from skidbench.bench.simulate import MAX_RUN_CYCLES
+from skidbench.bench.timeseries import Recorder
+from skidbench.canbus.frame import Frame
+from skidbench.canbus.tracereader import TraceReadError, frame_problem, read_trace, record_unit
+from skidbench.controllers.cia402_master import drive_state
 
-import dbc
-from bench.metrics import INDEX_KEYS, quality_indexes
-from bench.outputs import write_json
-from bench.scenario import Scenario, load_scenario
-from bench.simulate import MAX_RUN_CYCLES
-from bench.timeseries import Recorder
-from canbus.frame import Frame
-from canbus.tracereader import TraceReadError, frame_problem, read_trace, record_unit
-from controllers.cia402_master import drive_state
+from skidbench import dbc
 
 __all__ = ["GAP_PERIODS", "ParseReport", "ReplayError", "parse_trace", "replay",
            "replay_trace", "write_replay"]
@@ -778,8 +778,8 @@ def _read_cycles(path: str | Path, Ts: float, codec: dbc.Codec | None
 
 def planned_cycles(sc: Scenario) -> int:
     """Control periods of the scenario's manoeuvre (what a complete run's trace covers)."""
-    from bench.simulate import run_steps
-    from controllers.trajectory import desired_trajectory
+    from skidbench.bench.simulate import run_steps
+    from skidbench.controllers.trajectory import desired_trajectory
 
     return run_steps(desired_trajectory(sc.motion.spec), sc.control.Ts)
 

@@ -20,12 +20,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench import plots
-from bench.metrics import INDEX_KEYS
-from bench.outputs import write_text
-from bench.table import LABELS, format_csv, format_markdown, table_rows
-from bench.terrain import Outline, scenario_outlines
+from skidbench.bench import plots
+from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.bench.outputs import write_text
+from skidbench.bench.table import LABELS, format_csv, format_markdown, table_rows
+from skidbench.bench.terrain import Outline, scenario_outlines
 
 Columns = Mapping[str, np.ndarray]
 Phases = Sequence[tuple[str, float, float]] | None

@@ -5,7 +5,7 @@ advances the plant to k·Ts and every device samples and answers. In real time
 the physics runs on the robot's own clock whether SYNC comes or not: ``tick``
 (called between frames, at least every control period) advances it to the
 clock, with the voltages the drives applied since the last advance, in
-sub-steps no longer than the nominal ones (:func:`bench.plant.plant.substep_count`)
+sub-steps no longer than the nominal ones (:func:`skidbench.bench.plant.plant.substep_count`)
 whatever the gap; a frame that changes what a drive applies (a fault, a
 disable, NMT) closes the interval at that moment; SYNC only samples. The
 drives supervise the controller in both time models: RPDO timeout (SYNCs
@@ -34,16 +34,16 @@ from typing import Any, Protocol
 
 import can
 import numpy as np
+from skidbench.bench.plant.observe import N_OBSERVATION, N_RECORDED, O_I, O_OMEGA, O_THETA, O_U, O_X
+from skidbench.bench.plant.plant import Plant, PlantSnapshot
+from skidbench.bench.scenario import Scenario
+from skidbench.bench.sensors import make_sensors
+from skidbench.canbus.frame import Frame, RawFrame
+from skidbench.canbus.port import CanPort
+from skidbench.firmware_model.drive import DriveConfig, DriveDevice
+from skidbench.firmware_model.sensor_nodes import GnssNode, ImuNode, RefPoseNode
 
-import dbc
-from bench.plant.observe import N_OBSERVATION, N_RECORDED, O_I, O_OMEGA, O_THETA, O_U, O_X
-from bench.plant.plant import Plant, PlantSnapshot
-from bench.scenario import Scenario
-from bench.sensors import make_sensors
-from canbus.frame import Frame, RawFrame
-from canbus.port import CanPort
-from firmware_model.drive import DriveConfig, DriveDevice
-from firmware_model.sensor_nodes import GnssNode, ImuNode, RefPoseNode
+from skidbench import dbc
 
 RESET_WORLD = 1
 """BENCH_RESET's ResetCommand for resetting the whole emulated world."""

@@ -11,10 +11,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bench.estimator_choice import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
-from bench.scenario import Scenario
-from bench.sensors import make_sensors
-from bench.simulate import Progress, RunResult, run_direct
+from skidbench.bench.estimator_choice import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
+from skidbench.bench.scenario import Scenario
+from skidbench.bench.sensors import make_sensors
+from skidbench.bench.simulate import Progress, RunResult, run_direct
 
 DEFAULT_INTERFACE = "virtual"
 DEFAULT_MODE = "lockstep"
@@ -38,10 +38,10 @@ def bus_run(scenario: Scenario, controller: str, estimator: str = DEFAULT_ESTIMA
             **options: Any) -> Any:
     """The controller node against the emulated robot over one bus, in this process.
 
-    ``interface``: a python-can interface name or ``bench.can_run.BusSettings``;
-    further keywords go to :func:`bench.can_run.run_on_bus`. Returns its BusRun.
+    ``interface``: a python-can interface name or ``skidbench.bench.can_run.BusSettings``;
+    further keywords go to :func:`skidbench.bench.can_run.run_on_bus`. Returns its BusRun.
     """
-    from bench.can_run import run_on_bus
+    from skidbench.bench.can_run import run_on_bus
 
     return run_on_bus(scenario, controller, interface=interface, mode=mode,
                       trace_path=trace_path, trace_channel=trace_channel, codec=codec,

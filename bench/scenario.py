@@ -18,8 +18,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from bench.faults.spec import FaultError, FaultSpec, parse_tables
-from bench.terrain import (
+from skidbench.bench.faults.spec import FaultError, FaultSpec, parse_tables
+from skidbench.bench.terrain import (
     PATCH_KEYS,
     PATCH_PROPERTIES,
     RECTANGLE_KEYS,
@@ -29,7 +29,7 @@ from bench.terrain import (
     rectangle_vertices,
     surface_table,
 )
-from controllers.config import ControlConfig, DriveModel, Gains, Geometry, MotionSpec
+from skidbench.controllers.config import ControlConfig, DriveModel, Gains, Geometry, MotionSpec
 
 DEFAULT_SCENARIO = "default.toml"
 
@@ -186,7 +186,7 @@ class ImuSection:
 
     def config(self, Ts: float):
         """The firmware model's ImuConfig, sampled at the control rate."""
-        from firmware_model.imu import ImuConfig
+        from skidbench.firmware_model.imu import ImuConfig
 
         return ImuConfig(mount_x=self.mount_x, mount_y=self.mount_y, rate_hz=1.0 / Ts,
                          gyro_noise_density=self.gyro_noise_density,
@@ -213,7 +213,7 @@ class GnssSection:
 
     def config(self):
         """The firmware model's GnssConfig."""
-        from firmware_model.gnss import GnssConfig
+        from skidbench.firmware_model.gnss import GnssConfig
 
         return GnssConfig(rate_hz=self.rate_hz, lever_x=self.lever_x, lever_y=self.lever_y,
                           vel_sigma=self.vel_sigma, pos_sigma=self.pos_sigma,

@@ -14,13 +14,12 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-
-from bench.plant.observe import O_AX, O_OMEGA, O_OMEGA_DOT, O_T
-from bench.plant.plant import PlantSnapshot
-from bench.scenario import Scenario
-from controllers.estimator import SensorSample
-from firmware_model.gnss import Gnss, GnssConfig, GnssFix
-from firmware_model.imu import Imu, ImuConfig, interval_mean_motion
+from skidbench.bench.plant.observe import O_AX, O_OMEGA, O_OMEGA_DOT, O_T
+from skidbench.bench.plant.plant import PlantSnapshot
+from skidbench.bench.scenario import Scenario
+from skidbench.controllers.estimator import SensorSample
+from skidbench.firmware_model.gnss import Gnss, GnssConfig, GnssFix
+from skidbench.firmware_model.imu import Imu, ImuConfig, interval_mean_motion
 
 
 class SimulatedSensors:

@@ -16,10 +16,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from bench.estimator_scoring import estimator_metrics
-from bench.metrics import quality_indexes
-from bench.plant.observe import (
+from skidbench.bench.estimator_scoring import estimator_metrics
+from skidbench.bench.metrics import quality_indexes
+from skidbench.bench.plant.observe import (
     N_OBSERVATION,
     N_RECORDED,
     O_OMEGA,
@@ -30,13 +29,13 @@ from bench.plant.observe import (
     O_X,
     O_Y,
 )
-from bench.plant.plant import Plant, PlantSnapshot
-from bench.scenario import Scenario, ScenarioError
-from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
-from controllers.estimator import Estimator, IdealEstimator, SensorSample
-from controllers.trajectory import DesiredTrajectory, desired_trajectory
-from controllers.uncertainty import nees, velocity_sd
-from controllers.wheel_law import WheelController
+from skidbench.bench.plant.plant import Plant, PlantSnapshot
+from skidbench.bench.scenario import Scenario, ScenarioError
+from skidbench.bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
+from skidbench.controllers.estimator import Estimator, IdealEstimator, SensorSample
+from skidbench.controllers.trajectory import DesiredTrajectory, desired_trajectory
+from skidbench.controllers.uncertainty import nees, velocity_sd
+from skidbench.controllers.wheel_law import WheelController
 
 Progress = Callable[[float, float], None]
 """Called as progress(t, t_end) once in a while during long runs."""

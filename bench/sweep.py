@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench.metrics import INDEX_KEYS, INDEX_UNITS
-from bench.outputs import atomic_path, write_json
-from bench.scenario import Scenario, ScenarioError, load_scenario, parse_override
-from bench.table import LABELS
+from skidbench.bench.metrics import INDEX_KEYS, INDEX_UNITS
+from skidbench.bench.outputs import atomic_path, write_json
+from skidbench.bench.scenario import Scenario, ScenarioError, load_scenario, parse_override
+from skidbench.bench.table import LABELS
 
 Runner = Callable[[Scenario, str], dict[str, Any]]
 """Runs one controller on one scenario and returns its quality indexes."""
@@ -182,8 +182,7 @@ def plot(sweep: Sweep, path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from bench.plots import controller_color
+    from skidbench.bench.plots import controller_color
 
     numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in sweep.values)
     n = len(sweep.values)

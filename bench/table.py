@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from bench.metrics import INDEX_KEYS, INDEX_UNITS, ranking
+from skidbench.bench.metrics import INDEX_KEYS, INDEX_UNITS, ranking
 
 LABELS = {
     "e_omega_max": "e_ω,max", "eps_omega": "ε_ω", "e_v_max": "e_v,max", "eps_v": "ε_v",

@@ -1,11 +1,11 @@
 """Ground properties by position: patches of the ground and the named surfaces they may use.
 
-A scenario's ``[[ground.patches]]`` (read and validated by :mod:`bench.scenario`)
+A scenario's ``[[ground.patches]]`` (read and validated by :mod:`skidbench.bench.scenario`)
 become :class:`GroundPatch` records: a polygon in the world frame (a rectangle
 is a 4-vertex polygon) and the ground properties it sets, each either a value
 or ``None`` (the value underneath: an earlier patch's, or the ground section's
 per-wheel value). :func:`pack_patches` lays them out as the float64 numbers the
-compiled kernel reads after the plant constants (:mod:`bench.plant.patches`).
+compiled kernel reads after the plant constants (:mod:`skidbench.bench.plant.patches`).
 
 The named surfaces (``surface = "ice"``) are rubber tyre on surface figures
 from published tables; see :data:`SURFACES` and docs/PARAMETERS.md.
@@ -114,7 +114,7 @@ class GroundPatch:
         return self.values[PATCH_PROPERTIES.index(key)]
 
     def to_dict(self) -> dict[str, Any]:
-        """The patch as a scenario table (what :mod:`bench.scenario` reads back)."""
+        """The patch as a scenario table (what :mod:`skidbench.bench.scenario` reads back)."""
         out: dict[str, Any] = {}
         if self.rectangle is not None:
             out.update(zip(RECTANGLE_KEYS, self.rectangle, strict=True))

@@ -8,10 +8,9 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
-
-from bench.outputs import atomic_path
-from bench.plant.observe import N_RECORDED, OBSERVATION
-from bench.plant.plant import PlantSnapshot
+from skidbench.bench.outputs import atomic_path
+from skidbench.bench.plant.observe import N_RECORDED, OBSERVATION
+from skidbench.bench.plant.plant import PlantSnapshot
 
 
 def _wheel_cols(prefix: str) -> list[str]:

@@ -28,12 +28,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.campaign.engine import DaskEngine, SerialEngine
-from bench.campaign.execute import pending_tasks
-from bench.campaign.plan import Campaign, parse_vary
-from bench.campaign.runner import STATUS_OK, SampleTask, noop_task
-from bench.outputs import write_json
-from bench.scenario import load_raw
+from skidbench.bench.campaign.engine import DaskEngine, SerialEngine
+from skidbench.bench.campaign.execute import pending_tasks
+from skidbench.bench.campaign.plan import Campaign, parse_vary
+from skidbench.bench.campaign.runner import STATUS_OK, SampleTask, noop_task
+from skidbench.bench.outputs import write_json
+from skidbench.bench.scenario import load_raw
 
 VARY = {"robot.mass": "uniform(45, 65)", "ground.mu_s": "uniform(0.75, 1.0)",
         "motion.v_d": "uniform(0.5, 0.7)"}

@@ -26,12 +26,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-
-from bench.can_run import run_on_bus
-from bench.estimator_choice import make_estimator
-from bench.scenario import Scenario, ScenarioError, load_scenario
-from bench.sensors import make_sensors
-from bench.simulate import run_direct
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.estimator_choice import make_estimator
+from skidbench.bench.scenario import Scenario, ScenarioError, load_scenario
+from skidbench.bench.sensors import make_sensors
+from skidbench.bench.simulate import run_direct
 
 CONTROLLERS = ("A", "B", "C", "D")
 INTERFACES = ("virtual", "skidbench")

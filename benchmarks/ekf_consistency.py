@@ -23,11 +23,10 @@ import argparse
 import time
 
 import numpy as np
-
-from bench.ekf_accuracy import probed_run
-from bench.estimator_scoring import COMPONENTS, consistency
-from bench.scenario import Scenario, load_scenario, resolve_scenario
-from firmware_model.gnss import GnssConfig
+from skidbench.bench.ekf_accuracy import probed_run
+from skidbench.bench.estimator_scoring import COMPONENTS, consistency
+from skidbench.bench.scenario import Scenario, load_scenario, resolve_scenario
+from skidbench.firmware_model.gnss import GnssConfig
 
 RUNS: dict[str, tuple[str | None, list[str]]] = {
     "paper": (None, []),

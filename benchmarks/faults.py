@@ -21,13 +21,12 @@ import sys
 import time
 
 import can
-
-from bench.faults.matrix import MATRIX_MOTION
-from bench.faults.run import run_with_faults
-from bench.faults.spec import parse_option
-from bench.scenario import load_scenario
-from canbus.faults import FaultBus, FrameFault
-from canbus.inprocess import InProcessBus
+from skidbench.bench.faults.matrix import MATRIX_MOTION
+from skidbench.bench.faults.run import run_with_faults
+from skidbench.bench.faults.spec import parse_option
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.faults import FaultBus, FrameFault
+from skidbench.canbus.inprocess import InProcessBus
 
 
 def _timed(sc, specs, repeat: int = 3) -> tuple[float, object, object]:

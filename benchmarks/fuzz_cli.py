@@ -31,9 +31,8 @@ from pathlib import Path
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from bench.faults.spec import COMMON, KINDS, NODES, ROBOT_PARAMS
-from bench.scenario import SECTIONS
+from skidbench.bench.faults.spec import COMMON, KINDS, NODES, ROBOT_PARAMS
+from skidbench.bench.scenario import SECTIONS
 
 FAST = ["motion.L1=0.15", "motion.L2=0.15", "motion.R_t=1.0", "motion.phi=0.3",
         "motion.settle_time=0", "motion.v_d=0.3"]
@@ -147,7 +146,7 @@ vary_options = st.one_of(vary_plausible, vary_noise)
 # -------------------------------------------------------------------- property
 def call_cli(argv: Sequence[str]) -> tuple[int, str, str]:
     """(exit code, stdout, stderr) of ``skidbench argv`` run in this process."""
-    from bench.cli import main
+    from skidbench.bench.cli import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

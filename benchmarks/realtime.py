@@ -35,9 +35,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from skidbench.bench.can_run import run_on_bus
 from speed import realtime_scenario
-
-from bench.can_run import run_on_bus
 
 SECONDS = 60.0
 TARGET_MISSING = 0.01

@@ -7,7 +7,7 @@ past the previous one's end) and measures, on that file:
 
 * the baseline: python-can's ``CanutilsLogReader`` iterating every frame (no
   decoding, nothing kept), frames/s;
-* ``skidbench replay``'s reader and cycle builder (``bench.replay.replay_trace``:
+* ``skidbench replay``'s reader and cycle builder (``skidbench.bench.replay.replay_trace``:
   read, decode with the DBC, group by SYNC, columns, indexes), frames/s and the
   ratio to the baseline;
 * the peak of Python allocations (tracemalloc) of one copy and of all ``N``:
@@ -28,10 +28,9 @@ import tracemalloc
 from pathlib import Path
 
 import can
-
-from bench.can_run import run_on_bus
-from bench.replay import replay_trace
-from bench.scenario import load_scenario
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.replay import replay_trace
+from skidbench.bench.scenario import load_scenario
 
 SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
          "motion.settle_time=0.2"]

@@ -52,17 +52,17 @@ from pathlib import Path
 from typing import Any
 
 import can
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.estimator_choice import make_estimator
+from skidbench.bench.outputs import write_json
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.scenario import Scenario, ScenarioError, load_scenario
+from skidbench.bench.sensors import make_sensors
+from skidbench.bench.simulate import run_direct
+from skidbench.canbus.port import WireData
+from skidbench.controllers.trajectory import DesiredTrajectory
 
-import dbc
-from bench.can_run import run_on_bus
-from bench.estimator_choice import make_estimator
-from bench.outputs import write_json
-from bench.plant.plant import Plant
-from bench.scenario import Scenario, ScenarioError, load_scenario
-from bench.sensors import make_sensors
-from bench.simulate import run_direct
-from canbus.port import WireData
-from controllers.trajectory import DesiredTrajectory
+from skidbench import dbc
 
 CONTROLLERS = ("A", "B", "C", "D")
 REALTIME_SECONDS = 60.0
@@ -166,8 +166,8 @@ def bench_plant(sc: Scenario, steps: int = PLANT_STEPS, repeat: int = REPEAT) ->
 KERNEL_START = """
 import sys, time
 t0 = time.perf_counter()
-from bench.plant.plant import Plant
-from bench.scenario import load_scenario
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.scenario import load_scenario
 sc = load_scenario()
 t1 = time.perf_counter()
 Plant(sc).step([1.0] * 4, sc.control.Ts)
@@ -265,7 +265,7 @@ def bench_raw_bus(mix: Sequence[MixEntry], cycles: int, Ts: float, repeat: int =
     """Two buses of ``interface`` exchanging the mix, nothing else: the ceiling.
 
     Each frame is a fresh ``can.Message`` with a timestamp (as any sender must make),
-    its data as a port sends it (:class:`canbus.port.WireData`);
+    its data as a port sends it (:class:`skidbench.canbus.port.WireData`);
     the controller side sends its frames and the robot side drains them, then the
     other way round, every cycle.
     """
@@ -396,13 +396,13 @@ def bench_breakdown(sc: Scenario, letter: str, tmp: Path, interface: str) -> dic
     merging and scoring the records) is reported spread over the cycles
     (``run_edges_us``), so the per-cycle parts are the control phase's.
     """
-    from bench.plant.plant import Plant as _Plant
-    from bench.robot import EmulatedRobot
-    from controllers.estimator import IdealEstimator
-    from controllers.node import ControllerNode
-    from controllers.trajectory import DesiredTrajectory as _Trajectory
-    from controllers.wheel_law import WheelController
-    from firmware_model.drive import DriveDevice
+    from skidbench.bench.plant.plant import Plant as _Plant
+    from skidbench.bench.robot import EmulatedRobot
+    from skidbench.controllers.estimator import IdealEstimator
+    from skidbench.controllers.node import ControllerNode
+    from skidbench.controllers.trajectory import DesiredTrajectory as _Trajectory
+    from skidbench.controllers.wheel_law import WheelController
+    from skidbench.firmware_model.drive import DriveDevice
 
     sensors = type(EmulatedRobot(sc).sensor_models)
     groups = {
@@ -435,7 +435,7 @@ def bench_frame_work(mix: Sequence[MixEntry], cycles: int, tmp: Path,
                      repeat: int = REPEAT, codec: dbc.Codec | None = None
                      ) -> dict[str, float]:
     """Per cycle: the DBC codec (encode + decode) and the candump trace of the frame mix."""
-    from canbus.trace import SIM_EPOCH, CandumpWriter
+    from skidbench.canbus.trace import SIM_EPOCH, CandumpWriter
 
     codec = codec or dbc.default_codec()
     plan = _schedule(mix, cycles)

@@ -41,9 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import brentq
-
-from bench.plant.plant import Plant
-from bench.scenario import Scenario, ScenarioError, load_scenario
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.scenario import Scenario, ScenarioError, load_scenario
 
 LEFT, RIGHT = (0, 2), (1, 3)
 """Wheel indices of the left (1 FL, 3 RL) and right (2 FR, 4 RR) sides."""

@@ -5,16 +5,17 @@ it: the robot-side controller (``controllers``) and the emulated robot
 (``firmware_model``, ``bench``). It imports only ``dbc`` and third-party
 libraries, so the controller stays deployable without the bench.
 
-- :mod:`canbus.frame`: :class:`Frame`, the frame type (name, signals, time), and
+- :mod:`skidbench.canbus.frame`: :class:`Frame`, the frame type (name, signals, time), and
   :class:`RawFrame`, a frame a node packed itself (name, data);
-- :mod:`canbus.port`: :class:`CanPort`, one node's access to a python-can bus;
-- :mod:`canbus.interfaces`: opening any python-can interface with its configuration;
-- :mod:`canbus.inprocess`: the ``skidbench`` in-process interface (a python-can plugin);
-- :mod:`canbus.trace` / :mod:`canbus.tracereader`: traces in every python-can format;
-- :mod:`canbus.busload`: frame bits (worst-case stuffing) and the DBC's bus load.
+- :mod:`skidbench.canbus.port`: :class:`CanPort`, one node's access to a python-can bus;
+- :mod:`skidbench.canbus.interfaces`: opening any python-can interface with its configuration;
+- :mod:`skidbench.canbus.inprocess`: the ``skidbench`` in-process interface (a python-can plugin);
+- :mod:`skidbench.canbus.trace` / :mod:`skidbench.canbus.tracereader`: traces in every
+  python-can format;
+- :mod:`skidbench.canbus.busload`: frame bits (worst-case stuffing) and the DBC's bus load.
 """
 
-from canbus.frame import Frame, RawFrame
-from canbus.port import CanPort, PortStats
+from skidbench.canbus.frame import Frame, RawFrame
+from skidbench.canbus.port import CanPort, PortStats
 
 __all__ = ["CanPort", "Frame", "PortStats", "RawFrame"]

@@ -21,8 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from cantools.database import Database
-
-from dbc import load_database
+from skidbench.dbc import load_database
 
 FIXED_BITS = 47
 """Frame bits that do not depend on the DLC (incl. 3-bit intermission)."""

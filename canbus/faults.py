@@ -1,6 +1,6 @@
 """A fault layer between a node and the bus (CANoe's "fault interaction" idea).
 
-:class:`FaultBus` wraps the python-can bus a :class:`canbus.port.CanPort`
+:class:`FaultBus` wraps the python-can bus a :class:`skidbench.canbus.port.CanPort`
 talks to. Each :class:`FrameFault` acts in its time window on the frames the
 node sends (``direction="tx"``) or receives (``"rx"``), on every ID or on a
 set of IDs:
@@ -29,7 +29,7 @@ due time. Every fault counts the frames it affected and the frames it created,
 and remembers when it first and last acted (:meth:`FrameFault.record`).
 
 An injecting fault can ask no more than the wire carries (:func:`check_capacity`):
-frames of ``55 + 10·DLC`` bits (worst-case stuffing, :mod:`canbus.busload`) back
+frames of ``55 + 10·DLC`` bits (worst-case stuffing, :mod:`skidbench.canbus.busload`) back
 to back at the bus's bit rate. So a run's injected frames per control cycle are
 bounded, and with them the memory a flood takes.
 
@@ -50,8 +50,7 @@ from typing import Any
 import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
-
-from canbus.busload import frame_bits
+from skidbench.canbus.busload import frame_bits
 
 __all__ = ["FRAME_KINDS", "FaultBus", "FrameFault", "channel_idle_check", "check_capacity",
            "frame_capacity", "random_messages"]

@@ -27,7 +27,7 @@ It behaves as python-can's buses do (python-can's own bus tests pass on it):
   shuts it down), so it does not keep queueing frames;
 - ``recv`` blocks with a timeout like any bus (threads may send and
   receive); ``recv(0)`` on an empty queue returns at once. The bus has no file
-  descriptor: asyncio users poll it (as ``canbus.port.CanPort`` does);
+  descriptor: asyncio users poll it (as ``skidbench.canbus.port.CanPort`` does);
 - ``can.detect_available_configs(["skidbench"])`` lists the channels that
   have a bus in this process.
 """

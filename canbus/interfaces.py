@@ -26,9 +26,10 @@ import can.util
 
 DEFAULT_INTERFACE = "virtual"
 FAST_INTERFACE = "skidbench"
-"""The in-process lockstep interface (:mod:`canbus.inprocess`)."""
+"""The in-process lockstep interface (:mod:`skidbench.canbus.inprocess`)."""
 LOCAL_INTERFACE = "skidbench-unix"
-"""The local-only cross-process interface over Unix-domain sockets (:mod:`canbus.unixbus`)."""
+"""The local-only cross-process interface over Unix-domain sockets
+(:mod:`skidbench.canbus.unixbus`)."""
 DEFAULT_CHANNELS = {
     "virtual": "skidbench",
     FAST_INTERFACE: "skidbench",

@@ -49,13 +49,13 @@ from typing import Any
 
 import can
 from cantools.database import DecodeError
+from skidbench.canbus.busload import DEFAULT_BITRATE, frame_bits
+from skidbench.canbus.frame import Frame, RawFrame
+from skidbench.canbus.trace import TraceWriter
+from skidbench.canbus.tracereader import frame_problem
+from skidbench.dbc import Codec
 
-import dbc
-from canbus.busload import DEFAULT_BITRATE, frame_bits
-from canbus.frame import Frame, RawFrame
-from canbus.trace import TraceWriter
-from canbus.tracereader import frame_problem
-from dbc import Codec
+from skidbench import dbc
 
 __all__ = ["CanPort", "ForeignFrame", "Frame", "PortStats", "RawFrame", "WireData"]
 

@@ -40,8 +40,7 @@ from typing import Any
 import can
 import numpy as np
 from can.io.logger import MESSAGE_WRITERS
-
-from canbus.candump_text import formatter
+from skidbench.canbus.candump_text import formatter
 
 SIM_EPOCH = 1_700_000_000
 """Seconds added to simulated (lockstep) time in a trace: candump timestamps are epoch
@@ -95,7 +94,7 @@ def _load_writer_plugins() -> None:
 @functools.cache
 def _readable() -> frozenset[str]:
     """File extensions python-can reads (its readers and reader plugins), scanned once."""
-    from canbus.tracereader import reader_formats
+    from skidbench.canbus.tracereader import reader_formats
 
     return frozenset(reader_formats())
 

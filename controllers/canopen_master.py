@@ -22,9 +22,14 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from canbus import CanPort, Frame
-from controllers.sdo_client import SdoAbortedError, SdoClient, SdoCommunicationError, abort_text
-from dbc import CONTROLLER_NODE, Codec, drive_frame_name
+from skidbench.canbus import CanPort, Frame
+from skidbench.controllers.sdo_client import (
+    SdoAbortedError,
+    SdoClient,
+    SdoCommunicationError,
+    abort_text,
+)
+from skidbench.dbc import CONTROLLER_NODE, Codec, drive_frame_name
 
 __all__ = ["ConfigurationError", "DriveIdentity", "MappedSignal", "PdoExpectation",
            "configure_drives", "expected_pdos"]

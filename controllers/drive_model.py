@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from controllers.config import DriveModel
-from controllers.pid import clip
+from skidbench.controllers.config import DriveModel
+from skidbench.controllers.pid import clip
 
 
 def static_gain(drive: DriveModel) -> float:

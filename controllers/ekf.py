@@ -50,10 +50,9 @@ from typing import Any
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.linalg.lapack import dpotrf
-
-from controllers.config import Geometry
-from controllers.estimator import PlatformEstimate, SensorSample
-from controllers.uncertainty import chi2_quantile
+from skidbench.controllers.config import Geometry
+from skidbench.controllers.estimator import PlatformEstimate, SensorSample
+from skidbench.controllers.uncertainty import chi2_quantile
 
 DEG = math.pi / 180.0
 MICRO_G = 1e-6 * 9.80665

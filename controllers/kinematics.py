@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from controllers.config import Geometry
+from skidbench.controllers.config import Geometry
 
 Quad = tuple[float, float, float, float]
 

@@ -1,8 +1,8 @@
 """The controller node: what runs on the robot.
 
-asyncio + python-can through :class:`canbus.port.CanPort`. It configures the
+asyncio + python-can through :class:`skidbench.canbus.port.CanPort`. It configures the
 drives over SDO while they are Pre-operational (identity, PDO mapping against
-the DBC, heartbeat consumer time, RPDO timeout: :mod:`controllers.canopen_master`;
+the DBC, heartbeat consumer time, RPDO timeout: :mod:`skidbench.controllers.canopen_master`;
 ``NodeConfig.configure=False`` skips it), starts the
 drives (NMT start, CiA 402 enable sequence), produces SYNC, collects each
 cycle's frames, runs the estimator and the wheel law (A-D), sends the RPDOs
@@ -11,7 +11,7 @@ voltage, disable, NMT pre-operational, and reports why.
 
 Time: in ``lockstep`` the SYNC clock is simulated (k Ts) and each cycle waits
 for the frames it expects (a drive silent last cycle is not waited for
-again). In ``realtime`` a dedicated thread (:mod:`controllers.realtime`) sends
+again). In ``realtime`` a dedicated thread (:mod:`skidbench.controllers.realtime`) sends
 SYNC on absolute wall-clock deadlines; each cycle waits for the frames due
 (every drive's two TPDOs and the learned 5 ms frames) until all are in or its
 compute point (``collect_fraction`` of Ts after SYNC) has come; what was received
@@ -49,11 +49,10 @@ from functools import partial
 from operator import attrgetter
 
 import can
-
-from canbus import CanPort, Frame
-from canbus.port import ForeignFrame
-from controllers.canopen_master import ConfigurationError, DriveIdentity, configure_drives
-from controllers.cia402_master import (
+from skidbench.canbus import CanPort, Frame
+from skidbench.canbus.port import ForeignFrame
+from skidbench.controllers.canopen_master import ConfigurationError, DriveIdentity, configure_drives
+from skidbench.controllers.cia402_master import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
     CW_FAULT_RESET,
@@ -62,12 +61,12 @@ from controllers.cia402_master import (
     drive_state,
     next_controlword,
 )
-from controllers.estimator import Estimator, PlatformEstimate, SensorSample
-from controllers.realtime import SPIN_S, SyncClock
-from controllers.trajectory import DesiredSample, DesiredTrajectory
-from controllers.uncertainty import estimate_sd, nees3
-from controllers.wheel_law import ControlOutput, WheelController
-from dbc import (
+from skidbench.controllers.estimator import Estimator, PlatformEstimate, SensorSample
+from skidbench.controllers.realtime import SPIN_S, SyncClock
+from skidbench.controllers.trajectory import DesiredSample, DesiredTrajectory
+from skidbench.controllers.uncertainty import estimate_sd, nees3
+from skidbench.controllers.wheel_law import ControlOutput, WheelController
+from skidbench.dbc import (
     BENCH_RESET,
     CONTROLLER_NODE,
     CTRL_DESIRED,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from controllers.config import Gains
+from skidbench.controllers.config import Gains
 
 
 def clip(x: float, limit: float) -> float:

@@ -40,9 +40,8 @@ from canopen.sdo.constants import (
     TOGGLE_BIT,
 )
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
-
-from canbus import CanPort, Frame
-from dbc import sdo_request_name, sdo_response_name
+from skidbench.canbus import CanPort, Frame
+from skidbench.dbc import sdo_request_name, sdo_response_name
 
 __all__ = ["SdoAbortedError", "SdoClient", "SdoCommunicationError", "abort_text"]
 

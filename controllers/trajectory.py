@@ -19,8 +19,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-
-from controllers.config import MotionSpec
+from skidbench.controllers.config import MotionSpec
 
 _GRID_STEP = 1e-3  # s, pose precomputation grid (upper bound of a grid interval)
 MAX_DURATION = 600.0

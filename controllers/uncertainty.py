@@ -12,9 +12,8 @@ from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
-
-from controllers.config import Geometry
-from controllers.estimator import PlatformEstimate
+from skidbench.controllers.config import Geometry
+from skidbench.controllers.estimator import PlatformEstimate
 
 
 @lru_cache(maxsize=32)

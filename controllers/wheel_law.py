@@ -15,11 +15,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from controllers.config import WHEELS, ControlConfig, DriveModel, Gains, Geometry
-from controllers.drive_model import InverseDriveModel, static_gain
-from controllers.estimator import PlatformEstimate
-from controllers.kinematics import centre_velocity_x
-from controllers.pid import PID, clip
+from skidbench.controllers.config import WHEELS, ControlConfig, DriveModel, Gains, Geometry
+from skidbench.controllers.drive_model import InverseDriveModel, static_gain
+from skidbench.controllers.estimator import PlatformEstimate
+from skidbench.controllers.kinematics import centre_velocity_x
+from skidbench.controllers.pid import PID, clip
 
 Quad = tuple[float, float, float, float]
 Saturated = tuple[bool, bool, bool, bool]

@@ -15,8 +15,7 @@ from typing import Final
 
 import cantools
 from cantools.database import Database, Message
-
-from dbc import packers
+from skidbench.dbc import packers
 
 __all__ = [
     "ALL_NODES",
@@ -252,7 +251,7 @@ class Codec:
     ``encode`` clamps every physical value to the signal's [min, max] (never
     wraps, never raises on range); ``decode`` returns raw-scaled numbers (no
     value-table labels). Both go through packers compiled from the database
-    when the codec is made (:mod:`dbc.packers`: ``struct`` or bit fields, the
+    when the codec is made (:mod:`skidbench.dbc.packers`: ``struct`` or bit fields, the
     same bytes and values as cantools); a message they cannot express is
     handled by cantools itself.
     """

@@ -49,9 +49,9 @@ from canopen.sdo.constants import (
     RESPONSE_UPLOAD,
 )
 from canopen.sdo.exceptions import SdoAbortedError
+from skidbench.canbus.frame import RawFrame
 
-import dbc
-from canbus.frame import RawFrame
+from skidbench import dbc
 
 __all__ = ["DRIVE_EDS", "SDO_TIMEOUT", "SENSOR_EDS", "DeviceDictionary", "SdoAbortedError",
            "load_dictionary"]

@@ -34,9 +34,9 @@ Behaviour, as a synchronous EPOS with these choices:
 - ``boot`` is a power-on: everything resets (the diagnostic counters excepted).
 
 Object dictionary (``eds/drive.eds``, canopen's LocalNode and SDO server, see
-:mod:`firmware_model.dictionary`): what it says is what the drive does.
+:mod:`skidbench.firmware_model.dictionary`): what it says is what the drive does.
 - TPDO1/TPDO2 carry what 0x1A00/0x1A01 map and RPDO1 is unpacked as 0x1600 maps
-  it; each mapping is compiled into a packer when it changes (:mod:`firmware_model.pdo`),
+  it; each mapping is compiled into a packer when it changes (:mod:`skidbench.firmware_model.pdo`),
   a TPDO is sent at every n-th SYNC (transmission type n), a PDO whose COB-ID has
   bit 31 set is neither sent nor received. TPDOs leave as :class:`canbus.RawFrame`
   (packed here), RPDOs and SDO requests come as their data bytes.
@@ -63,14 +63,14 @@ from typing import Any
 from canopen.sdo.constants import ABORT_INVALID_VALUE
 from canopen.sdo.exceptions import SdoAbortedError
 from cantools.database import DecodeError
+from skidbench.canbus.frame import Frame, RawFrame
+from skidbench.dbc import Codec
+from skidbench.firmware_model import pdo
+from skidbench.firmware_model.cia402 import Cia402, Cia402State
+from skidbench.firmware_model.dictionary import DRIVE_EDS, DeviceDictionary
+from skidbench.firmware_model.nmt import NmtSlave, NmtState
 
-import dbc
-from canbus.frame import Frame, RawFrame
-from dbc import Codec
-from firmware_model import pdo
-from firmware_model.cia402 import Cia402, Cia402State
-from firmware_model.dictionary import DRIVE_EDS, DeviceDictionary
-from firmware_model.nmt import NmtSlave, NmtState
+from skidbench import dbc
 
 __all__ = ["DriveConfig", "DriveDevice", "Frame", "RawFrame", "error_register"]
 

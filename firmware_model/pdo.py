@@ -3,7 +3,7 @@
 A mapping entry (CiA 301, objects 0x1600.. / 0x1A00..) is ``index << 16 |
 sub-index << 8 | bit length``; entries follow each other from bit 0, little-endian.
 Each mapping is compiled, when it changes, with the bus's own packer generator
-(:mod:`dbc.packers`): the object's data type gives the sign and the range, its
+(:mod:`skidbench.dbc.packers`): the object's data type gives the sign and the range, its
 EDS ``Factor`` the scale, so a TPDO is packed from physical values in the
 object's unit exactly as the DBC would pack the same layout (saturating, never
 wrapping), and an RPDO unpacks to physical values.
@@ -32,9 +32,8 @@ from canopen.sdo.constants import (
     ABORT_PDO_LENGTH_EXCEEDED,
 )
 from canopen.sdo.exceptions import SdoAbortedError
-
-from dbc import packers
-from firmware_model.dictionary import DeviceDictionary
+from skidbench.dbc import packers
+from skidbench.firmware_model.dictionary import DeviceDictionary
 
 __all__ = ["COB_ID_INVALID", "MAX_PDO_BITS", "MappedObject", "PdoChannel", "check_write",
            "compile_decoder", "compile_encoder", "entry_value", "object_key", "parse_entry",

@@ -14,12 +14,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import dbc
-from canbus.frame import Frame, RawFrame
-from firmware_model.dictionary import SENSOR_EDS, DeviceDictionary
-from firmware_model.gnss import GnssFix
-from firmware_model.imu import Vec3
-from firmware_model.nmt import NmtSlave, NmtState
+from skidbench.canbus.frame import Frame, RawFrame
+from skidbench.firmware_model.dictionary import SENSOR_EDS, DeviceDictionary
+from skidbench.firmware_model.gnss import GnssFix
+from skidbench.firmware_model.imu import Vec3
+from skidbench.firmware_model.nmt import NmtSlave, NmtState
+
+from skidbench import dbc
 
 DEVICE_NAMES = {dbc.IMU_NODE: "skidbench IMU", dbc.GNSS_NODE: "skidbench GNSS receiver",
                 dbc.REFPOSE_NODE: "skidbench reference pose"}

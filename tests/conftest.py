@@ -9,8 +9,7 @@ from pathlib import Path
 from types import ModuleType
 
 import pytest
-
-from bench.scenario import Scenario, load_scenario
+from skidbench.bench.scenario import Scenario, load_scenario
 
 
 @pytest.fixture(scope="session")
@@ -50,7 +49,7 @@ def compiled_kernel() -> None:
     On a cold cache the first compile takes several seconds; a plant subprocess
     that had to do it would miss the start-up time some bus tests allow it.
     """
-    from bench.plant.plant import ensure_compiled
+    from skidbench.bench.plant.plant import ensure_compiled
 
     ensure_compiled()
 

@@ -6,10 +6,10 @@ import re
 from pathlib import Path
 
 import pytest
+from skidbench.bench.cli import main
+from skidbench.bench.estimator_choice import DEFAULT_ESTIMATOR
 
 import skidbench
-from bench.cli import main
-from bench.estimator_choice import DEFAULT_ESTIMATOR
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"motion.L1": 0.02, "motion.L2": 0.02, "motion.R_t": 1.0, "motion.phi": 0.05,
@@ -34,7 +34,7 @@ def test_the_readme_example_runs(tmp_path, monkeypatch, capsys) -> None:
 
     monkeypatch.setattr(skidbench, "load_scenario", tiny)
     reports = []  # the report itself is tested in test_plots_report.py (figures take ~10 s)
-    monkeypatch.setattr("bench.report.write_report",
+    monkeypatch.setattr("skidbench.bench.report.write_report",
                         lambda out, metrics, runs, phases, meta: reports.append((out, metrics)))
     exec(compile(readme_example(), "README.md", "exec"), {})
     out = capsys.readouterr().out
@@ -61,7 +61,7 @@ def test_run_uses_the_command_lines_defaults(tmp_path) -> None:
 
 
 def test_direct_and_ideal_match_the_direct_loop() -> None:
-    from bench.simulate import run_direct
+    from skidbench.bench.simulate import run_direct
 
     sc = skidbench.load_scenario(overrides=TINY)
     res = skidbench.run(sc, "C", direct=True, estimator="ideal")

@@ -8,9 +8,8 @@ import time
 from pathlib import Path
 
 import pytest
-
-from bench.simulate import run_steps
-from controllers.trajectory import DesiredTrajectory
+from skidbench.bench.simulate import run_steps
+from skidbench.controllers.trajectory import DesiredTrajectory
 
 SPEED_PY = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
 
@@ -177,7 +176,7 @@ def test_digests_hold_results_identical_and_catch_a_change(load_script, tmp_path
 
 
 def test_lockstep_rows_keep_the_fastest_of_the_repeated_runs(speed, tmp_path) -> None:
-    from bench.scenario import load_scenario
+    from skidbench.bench.scenario import load_scenario
 
     sc = load_scenario(overrides=[*speed.TINY_MOTION, "motion.settle_time=0.0"])
     rows = speed.bench_lockstep(sc, ("A", "B"), tmp_path, "skidbench", repeat=2)

@@ -14,13 +14,12 @@ import time
 
 import can
 import pytest
-
-from bench.cli import main
-from bench.metrics import INDEX_KEYS
+from skidbench.bench.cli import main
+from skidbench.bench.metrics import INDEX_KEYS
 
 SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
          "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
-CLI = [sys.executable, "-m", "bench.cli"]
+CLI = [sys.executable, "-m", "skidbench.bench.cli"]
 
 
 def _wait_ready(plant: subprocess.Popen, timeout: float = 120.0) -> str:

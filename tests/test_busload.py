@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import pytest
-
-from canbus.busload import (
+from skidbench.canbus.busload import (
     BusLoad,
     compute_busload,
     format_table,
     frame_bits,
     frame_bits_exact,
 )
-from dbc import load_database
+from skidbench.dbc import load_database
 
 FIVE_MS = [
     "SYNC",

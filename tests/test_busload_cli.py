@@ -5,13 +5,13 @@ from __future__ import annotations
 import re
 
 import pytest
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.cli import main
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.busload import compute_busload
+from skidbench.dbc import default_database
 
-import dbc
-from bench.can_run import run_on_bus
-from bench.cli import main
-from bench.scenario import load_scenario
-from canbus.busload import compute_busload
-from dbc import default_database
+from skidbench import dbc
 
 LAST_LINE = re.compile(r"bus load: \d+\.\d % of \d+ bit/s")
 SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",

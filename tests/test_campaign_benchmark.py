@@ -6,10 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from skidbench.bench.campaign.engine import SerialEngine
+from skidbench.bench.scenario import load_raw
 from test_campaign_run import TINY
-
-from bench.campaign.engine import SerialEngine
-from bench.scenario import load_raw
 
 CAMPAIGN_PY = Path(__file__).resolve().parents[1] / "benchmarks" / "campaign.py"
 

@@ -12,11 +12,10 @@ import time
 from pathlib import Path
 
 import pytest
+from skidbench.bench.campaign.engine import DaskEngine, EngineError
+from skidbench.bench.campaign.execute import open_output, run_campaign, stored_campaign
+from skidbench.bench.campaign.runner import SampleTask, run_task
 from test_campaign_run import read_csv, run_serial, set_args, tiny_campaign, vary_args
-
-from bench.campaign.engine import DaskEngine, EngineError
-from bench.campaign.execute import open_output, run_campaign, stored_campaign
-from bench.campaign.runner import SampleTask, run_task
 
 BIN = Path(sys.executable).parent
 VARY = {"robot.mass": "uniform(45, 70)", "ground.mu_s[2]": "uniform(0.8, 1.0)"}

@@ -7,18 +7,17 @@ import tomllib
 
 import numpy as np
 import pytest
-
-from bench.campaign.cli import build_campaign
-from bench.campaign.distributions import (
+from skidbench.bench.campaign.cli import build_campaign
+from skidbench.bench.campaign.distributions import (
     DistributionError,
     parse_distribution,
     toml_value,
 )
-from bench.campaign.plan import Campaign, CampaignError, parse_key, parse_vary
-from bench.campaign.section import parse_section
-from bench.cli import build_parser, main
-from bench.scenario import ScenarioError, load_raw, load_scenario
-from controllers.trajectory import DesiredTrajectory
+from skidbench.bench.campaign.plan import Campaign, CampaignError, parse_key, parse_vary
+from skidbench.bench.campaign.section import parse_section
+from skidbench.bench.cli import build_parser, main
+from skidbench.bench.scenario import ScenarioError, load_raw, load_scenario
+from skidbench.controllers.trajectory import DesiredTrajectory
 
 
 def campaign(vary: dict[str, str], samples: int = 16, seed: int = 3, **kw) -> Campaign:

@@ -10,19 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.stats import norm, spearmanr
-
-from bench.campaign import runner
-from bench.campaign.cli import cmd_montecarlo
-from bench.campaign.engine import SerialEngine
-from bench.campaign.execute import open_output, run_campaign, stored_campaign
-from bench.campaign.plan import Campaign, parse_vary
-from bench.campaign.progress import Progress, format_progress
-from bench.campaign.store import SampleStore, columns
-from bench.campaign.summary import summarize
-from bench.cli import build_parser, main
-from bench.metrics import INDEX_KEYS
-from bench.outputs import write_json
-from bench.scenario import load_raw
+from skidbench.bench.campaign import runner
+from skidbench.bench.campaign.cli import cmd_montecarlo
+from skidbench.bench.campaign.engine import SerialEngine
+from skidbench.bench.campaign.execute import open_output, run_campaign, stored_campaign
+from skidbench.bench.campaign.plan import Campaign, parse_vary
+from skidbench.bench.campaign.progress import Progress, format_progress
+from skidbench.bench.campaign.store import SampleStore, columns
+from skidbench.bench.campaign.summary import summarize
+from skidbench.bench.cli import build_parser, main
+from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.bench.outputs import write_json
+from skidbench.bench.scenario import load_raw
 
 TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
         "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.1"]

@@ -11,15 +11,15 @@ import sys
 import can
 import numpy as np
 import pytest
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.bench.robot import RobotOptions
+from skidbench.bench.scenario import load_scenario
+from skidbench.bench.simulate import run_direct
+from skidbench.canbus.interfaces import BusError, open_bus, socketcan_available
+from skidbench.canbus.trace import SIM_EPOCH
 
-import dbc
-from bench.can_run import run_on_bus
-from bench.metrics import INDEX_KEYS
-from bench.robot import RobotOptions
-from bench.scenario import load_scenario
-from bench.simulate import run_direct
-from canbus.interfaces import BusError, open_bus, socketcan_available
-from canbus.trace import SIM_EPOCH
+from skidbench import dbc
 
 SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
          "motion.settle_time=0.2"]
@@ -119,7 +119,7 @@ def test_missing_drive_heartbeat_stops_the_run(short_scenario) -> None:
 
 def test_command_loss_is_detected_by_the_drive() -> None:
     """RPDO timeout: a controller that stops sending commands faults the drives (0x8250)."""
-    from firmware_model.drive import DriveConfig, DriveDevice
+    from skidbench.firmware_model.drive import DriveConfig, DriveDevice
 
     dev = DriveDevice(DriveConfig(node_id=1, rpdo_timeout=3 * 0.005))
     dev.boot(0.0)
@@ -155,10 +155,10 @@ def test_enable_timeout_names_the_drive(short_scenario) -> None:
 
 def test_cancel_mid_run_stops_safely_and_keeps_the_trace(short_scenario, tmp_path) -> None:
     """Ctrl-C (a cancelled task): zero voltage, disable, pre-operational; trace complete."""
-    from bench.can_run import make_controller
-    from bench.robot import EmulatedRobot, RobotNode
-    from canbus.port import CanPort
-    from canbus.trace import TraceWriter
+    from skidbench.bench.can_run import make_controller
+    from skidbench.bench.robot import EmulatedRobot, RobotNode
+    from skidbench.canbus.port import CanPort
+    from skidbench.canbus.trace import TraceWriter
 
     path = tmp_path / "t.log"
 
@@ -248,8 +248,8 @@ def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenari
     """A drive PDO missing at the compute point that comes before the next SYNC is late:
     counted, and its value used from then on; a frame stamped after that SYNC is the new
     cycle's."""
-    from bench.can_run import make_controller
-    from canbus.port import CanPort
+    from skidbench.bench.can_run import make_controller
+    from skidbench.canbus.port import CanPort
 
     codec = dbc.default_codec()
     ctrl_bus, drive_bus = open_bus("virtual", "late-test"), open_bus("virtual", "late-test")
@@ -278,8 +278,8 @@ def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenari
 
 def test_real_time_waits_again_for_a_drive_that_missed_a_cycle(short_scenario) -> None:
     """The lockstep rule (a drive silent last cycle is not waited for) is not real time's."""
-    from bench.can_run import make_controller
-    from canbus.port import CanPort
+    from skidbench.bench.can_run import make_controller
+    from skidbench.canbus.port import CanPort
 
     bus = open_bus("virtual", "wait-again")
     try:
@@ -296,11 +296,10 @@ def test_log_uncertainty_columns_are_estimate_sd_and_nees3(short_scenario) -> No
     """The log's 1-sigma and NEES columns, with and without a covariance (the row kept
     for estimates without one is what the two functions give, twice in a row)."""
     import numpy as np
-
-    from bench.can_run import make_controller
-    from canbus.port import CanPort
-    from controllers.estimator import PlatformEstimate
-    from controllers.uncertainty import estimate_sd, nees3
+    from skidbench.bench.can_run import make_controller
+    from skidbench.canbus.port import CanPort
+    from skidbench.controllers.estimator import PlatformEstimate
+    from skidbench.controllers.uncertainty import estimate_sd, nees3
 
     bus = open_bus("virtual", "log-uncertainty")
     try:
@@ -323,9 +322,9 @@ def test_log_uncertainty_columns_are_estimate_sd_and_nees3(short_scenario) -> No
 
 def test_merge_truth_joins_each_control_row_with_the_last_plant_row_of_its_sync() -> None:
     """A SYNC the plant recorded twice joins its last row; control rows without truth drop."""
-    from bench.can_run import merge_truth
-    from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
-    from controllers.node import CONTROL_LOG_COLUMNS
+    from skidbench.bench.can_run import merge_truth
+    from skidbench.bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
+    from skidbench.controllers.node import CONTROL_LOG_COLUMNS
 
     plant = Recorder(["sync", *PLANT_COLUMNS])
     for k, tag in ((0, 1.0), (1, 2.0), (1, 3.0), (3, 4.0), (2, 5.0)):  # SYNC 1 twice, out of order
@@ -342,9 +341,9 @@ def test_merge_truth_joins_each_control_row_with_the_last_plant_row_of_its_sync(
 
 def test_merge_truth_equals_a_row_by_row_join() -> None:
     """The merge (slices where rows are consecutive, gathers elsewhere) is the plain join."""
-    from bench.can_run import merge_truth
-    from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
-    from controllers.node import CONTROL_LOG_COLUMNS
+    from skidbench.bench.can_run import merge_truth
+    from skidbench.bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder
+    from skidbench.controllers.node import CONTROL_LOG_COLUMNS
 
     rng = np.random.default_rng(3)
     for plant_syncs, control_syncs in (
@@ -369,8 +368,8 @@ def test_merge_truth_equals_a_row_by_row_join() -> None:
 
 def test_a_drained_queue_is_taken_as_frame_by_frame(short_scenario) -> None:
     """``_drain`` (the lockstep path of every frame) leaves the node as ``_take`` per frame."""
-    from bench.can_run import make_controller
-    from canbus.port import CanPort
+    from skidbench.bench.can_run import make_controller
+    from skidbench.canbus.port import CanPort
 
     frames = [("TPDO1_1", {"Statusword": 0x237, "VelocityActual": 600.0, "CurrentActual": 1500}),
               ("TPDO2_1", {"PositionActual": 1234, "VoltageApplied": 3.5}),

@@ -9,10 +9,9 @@ import threading
 import can
 import numpy as np
 import pytest
-
-from canbus import trace as trace_module
-from canbus.candump_text import CandumpFormatter, candump_line, candump_lines, formatter
-from canbus.trace import SIM_EPOCH, CandumpWriter, TraceWriter
+from skidbench.canbus import trace as trace_module
+from skidbench.canbus.candump_text import CandumpFormatter, candump_line, candump_lines, formatter
+from skidbench.canbus.trace import SIM_EPOCH, CandumpWriter, TraceWriter
 
 
 def _random_frames(rng: random.Random, n: int) -> list[tuple[int, int, bytes | bytearray]]:

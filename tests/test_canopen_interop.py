@@ -22,14 +22,14 @@ import canopen
 import pytest
 from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError
+from skidbench.bench.can_run import bus_settings, make_port
+from skidbench.bench.robot import EmulatedRobot, RobotNode
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.interfaces import open_bus
+from skidbench.firmware_model.cia402 import Cia402State
+from skidbench.firmware_model.dictionary import DRIVE_EDS, SENSOR_EDS
 
-import dbc
-from bench.can_run import bus_settings, make_port
-from bench.robot import EmulatedRobot, RobotNode
-from bench.scenario import load_scenario
-from canbus.interfaces import open_bus
-from firmware_model.cia402 import Cia402State
-from firmware_model.dictionary import DRIVE_EDS, SENSOR_EDS
+from skidbench import dbc
 
 CODEC = dbc.default_codec()
 NODES = (*dbc.DRIVE_NODES, dbc.IMU_NODE, dbc.GNSS_NODE, dbc.REFPOSE_NODE)

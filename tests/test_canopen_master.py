@@ -14,15 +14,15 @@ import struct
 
 import pytest
 from canopen.sdo import SdoAbortedError
+from skidbench.bench.can_run import bus_settings, make_controller, make_port
+from skidbench.bench.robot import EmulatedRobot, RobotNode, RobotOptions
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.interfaces import open_bus
+from skidbench.controllers.canopen_master import DriveIdentity, expected_pdos
+from skidbench.controllers.sdo_client import SdoClient, SdoCommunicationError
+from skidbench.firmware_model.cia402 import Cia402State
 
-import dbc
-from bench.can_run import bus_settings, make_controller, make_port
-from bench.robot import EmulatedRobot, RobotNode, RobotOptions
-from bench.scenario import load_scenario
-from canbus.interfaces import open_bus
-from controllers.canopen_master import DriveIdentity, expected_pdos
-from controllers.sdo_client import SdoClient, SdoCommunicationError
-from firmware_model.cia402 import Cia402State
+from skidbench import dbc
 
 TINY = ["motion.L1=0.3", "motion.L2=0.3", "motion.R_t=1.0", "motion.phi=0.3",
         "motion.settle_time=0.0"]
@@ -263,7 +263,7 @@ def test_sdo_client_rejects_an_answer_for_another_object() -> None:
 def test_cli_run_reports_the_configuration_and_no_configure_skips_it(tmp_path, tiny) -> None:
     import json
 
-    from bench.cli import main
+    from skidbench.bench.cli import main
 
     common = ["run", "--controller", "A", "--quiet", "--interface", "skidbench",
               *[a for kv in TINY for a in ("--set", kv)]]
@@ -283,7 +283,7 @@ def test_cli_run_reports_the_configuration_and_no_configure_skips_it(tmp_path, t
 
 
 def test_cli_no_configure_with_direct_is_bad_input(tmp_path, capsys) -> None:
-    from bench.cli import main
+    from skidbench.bench.cli import main
 
     assert main(["run", "--controller", "A", "--direct", "--no-configure",
                  "--out", str(tmp_path)]) == 2
@@ -293,7 +293,7 @@ def test_cli_no_configure_with_direct_is_bad_input(tmp_path, capsys) -> None:
 
 
 def test_compare_and_controller_take_no_configure() -> None:
-    from bench.cli import build_parser
+    from skidbench.bench.cli import build_parser
 
     parser = build_parser()
     for argv in (["compare", "--out", "x"], ["controller", "--controller", "A"],

@@ -5,9 +5,8 @@ from __future__ import annotations
 import re
 
 import pytest
-
-from dbc import default_codec, drive_frame_name
-from firmware_model.cia402 import (
+from skidbench.dbc import default_codec, drive_frame_name
+from skidbench.firmware_model.cia402 import (
     CONTROLWORD_COMMANDS,
     STATUSWORD_STATES,
     SW_QUICK_STOP,

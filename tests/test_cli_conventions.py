@@ -7,8 +7,7 @@ import json
 
 import can.cli
 import pytest
-
-from bench.cli import build_parser, main
+from skidbench.bench.cli import build_parser, main
 
 TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
         "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.1"]
@@ -118,7 +117,7 @@ def test_a_trace_in_a_missing_directory_outside_out_is_refused(tmp_path, capsys)
 
 def test_the_trace_path_rule_shared_by_run_and_controller(tmp_path) -> None:
     """run and controller resolve --trace with the same two helpers, before any bus."""
-    from bench.cli import _check_trace_path, _trace_path
+    from skidbench.bench.cli import _check_trace_path, _trace_path
 
     assert _trace_path("t.blf", str(tmp_path / "o")) == tmp_path / "o" / "t.blf"
     assert _trace_path("t.blf", None).as_posix() == "t.blf"

@@ -8,9 +8,8 @@ import json
 
 import can
 import pytest
-
-from bench.cli import main
-from bench.metrics import INDEX_KEYS
+from skidbench.bench.cli import main
+from skidbench.bench.metrics import INDEX_KEYS
 
 OPENLOOP_COLUMNS = (["t", "X", "Y", "psi", "vx", "vy", "Omega"]
                     + [f"{p}{j}" for p in ("omega", "i", "u", "Fz", "Fx", "Fy", "sx")

@@ -8,11 +8,10 @@ import sys
 from importlib import metadata
 
 import pytest
+import skidbench.bench.cli as cli
+from skidbench.bench.cli import build_parser, main
 
-import bench.cli as cli
-from bench.cli import build_parser, main
-
-CLI = [sys.executable, "-m", "bench.cli"]
+CLI = [sys.executable, "-m", "skidbench.bench.cli"]
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:

@@ -5,13 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from bench.can_run import run_on_bus
-from bench.columns import COLUMNS, describe, markdown
-from bench.replay import replay_trace
-from bench.scenario import load_scenario
-from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS
-from controllers.node import CONTROL_LOG_COLUMNS
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.columns import COLUMNS, describe, markdown
+from skidbench.bench.replay import replay_trace
+from skidbench.bench.scenario import load_scenario
+from skidbench.bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS
+from skidbench.controllers.node import CONTROL_LOG_COLUMNS
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "TIMESERIES.md"
 TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",

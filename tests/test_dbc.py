@@ -8,9 +8,9 @@ from pathlib import Path
 
 import cantools
 import pytest
+from skidbench.dbc import Codec, DbcError, load_database
 
-import dbc
-from dbc import Codec, DbcError, load_database
+from skidbench import dbc
 
 CONTROL_PERIOD_MS = 5
 SAMPLE_RATE_HZ = 1000 / CONTROL_PERIOD_MS
@@ -629,7 +629,7 @@ def _random_physical(rng: random.Random, msg, lo: float, hi: float, sig) -> floa
 
 
 def test_every_message_has_a_compiled_packer(db: cantools.database.Database) -> None:
-    from dbc import packers
+    from skidbench.dbc import packers
 
     assert all(packers.supported(m) for m in db.messages)
     # both kinds of packer are in use: struct (byte-aligned) and bit fields (24, 40 bit)
@@ -699,7 +699,7 @@ def test_layouts_without_a_packer_go_through_cantools(tmp_path: Path) -> None:
     path.write_text(text)
     db = load_database(path)
     c = Codec(db)
-    from dbc import packers
+    from skidbench.dbc import packers
 
     assert not any(packers.supported(m) for m in db.messages)
     big = db.get_message_by_name("BIG")
@@ -723,7 +723,7 @@ def test_compiled_packers_on_odd_layouts(tmp_path: Path) -> None:
     db = load_database(path)
     msg = db.get_message_by_name("ODD")
     c = Codec(db)
-    from dbc import packers
+    from skidbench.dbc import packers
 
     assert packers.supported(msg)
     rng = random.Random(5)

@@ -7,12 +7,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from bench.estimator_choice import make_estimator
-from bench.sensors import make_sensors
-from bench.simulate import run_direct
-from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder, plant_row
-from controllers.uncertainty import estimate_sd, nees3
+from skidbench.bench.estimator_choice import make_estimator
+from skidbench.bench.sensors import make_sensors
+from skidbench.bench.simulate import run_direct
+from skidbench.bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS, Recorder, plant_row
+from skidbench.controllers.uncertainty import estimate_sd, nees3
 
 
 class Recording:
@@ -56,7 +55,7 @@ def test_ideal_estimator_leaves_the_uncertainty_columns_nan(scenario) -> None:
 
 def test_direct_loop_rows_are_the_plant_observation(scenario) -> None:
     """The recorded plant columns of the last row equal a snapshot of the final plant."""
-    from bench.plant.plant import Plant
+    from skidbench.bench.plant.plant import Plant
 
     sc = replace(scenario, motion=replace(scenario.motion, L1=0.3, L2=0.3, settle_time=0.1))
     plant = Plant(sc)

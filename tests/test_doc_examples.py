@@ -45,8 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-
-from bench.cli import build_parser, main
+from skidbench.bench.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -199,7 +198,7 @@ def shorten(argv: list[str]) -> list[str]:
     if argv[0] == "montecarlo" and _value(out, "--workers", "--scheduler") is None:
         out += ["--workers", "0"]
     if argv[0] == "faults":
-        from bench.faults.matrix import fault_names
+        from skidbench.bench.faults.matrix import fault_names
 
         if _value(out, "--faults") is None:
             out += ["--faults", ",".join(fault_names()[:MAX_FAULTS])]

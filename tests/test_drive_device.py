@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 
 import pytest
+from skidbench.canbus import Frame, RawFrame
+from skidbench.dbc import Codec, default_codec
+from skidbench.firmware_model.cia402 import Cia402State, state_from_statusword
+from skidbench.firmware_model.drive import DriveConfig, DriveDevice, error_register
+from skidbench.firmware_model.nmt import NmtState
 
-import dbc
-from canbus import Frame, RawFrame
-from dbc import Codec, default_codec
-from firmware_model.cia402 import Cia402State, state_from_statusword
-from firmware_model.drive import DriveConfig, DriveDevice, error_register
-from firmware_model.nmt import NmtState
+from skidbench import dbc
 
 TS = 0.005
 NODE = 2

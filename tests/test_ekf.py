@@ -11,12 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.stats import chi2
-
-from controllers.config import Geometry
-from controllers.ekf import BG, N_STATE, EkfConfig, EkfEstimator
-from controllers.estimator import Estimator, SensorSample
-from firmware_model.gnss import Gnss, GnssConfig
-from firmware_model.imu import Imu, ImuConfig, interval_mean_motion
+from skidbench.controllers.config import Geometry
+from skidbench.controllers.ekf import BG, N_STATE, EkfConfig, EkfEstimator
+from skidbench.controllers.estimator import Estimator, SensorSample
+from skidbench.firmware_model.gnss import Gnss, GnssConfig
+from skidbench.firmware_model.imu import Imu, ImuConfig, interval_mean_motion
 
 ROOT = Path(__file__).resolve().parents[1]
 GEO = Geometry(L=0.45, W=0.50, r=0.125)
@@ -162,7 +161,7 @@ def test_plugs_into_the_estimator_interface() -> None:
         assert s[i] == pytest.approx(x[0] - x[2] * yi - GEO.r * wi)
         assert sd[i] == pytest.approx(math.sqrt(P[0, 0] - 2 * yi * P[0, 2] + yi * yi * P[2, 2]))
     # the bench's +-2 sigma bands read the same numbers from cov[0:3, 0:3]
-    from controllers.uncertainty import estimate_sd
+    from skidbench.controllers.uncertainty import estimate_sd
 
     assert estimate_sd(est, GEO)[3:] == pytest.approx(list(sd))
     assert set(ekf.counters()) >= {"gnss_updates", "gnss_rejected", "predictions"}
@@ -349,7 +348,7 @@ def test_reset_restores_the_initial_state() -> None:
 @pytest.fixture(scope="module")
 def closed_loop(scenario):
     """The default manoeuvre with each controller, the EKF in the loop (about 1.5 s each)."""
-    from bench.ekf_accuracy import evaluate
+    from skidbench.bench.ekf_accuracy import evaluate
 
     return {c: evaluate(scenario, c) for c in "ABCD"}
 
@@ -373,7 +372,7 @@ def test_slip_compensation_keeps_its_advantage_with_the_ekf(closed_loop) -> None
 
 
 def test_closed_loop_is_deterministic_for_a_seed(scenario, closed_loop) -> None:
-    from bench.ekf_accuracy import evaluate
+    from skidbench.bench.ekf_accuracy import evaluate
 
     sc = replace(scenario, motion=replace(scenario.motion, L1=1.0, L2=1.0, settle_time=0.2))
     a, sa = evaluate(sc, "B")
@@ -389,7 +388,7 @@ def test_closed_loop_is_deterministic_for_a_seed(scenario, closed_loop) -> None:
 
 def test_closed_loop_with_latency_dropout_and_outlier(scenario, closed_loop) -> None:
     """The default manoeuvre with 100 ms GNSS latency, a 2 s outage and a 5 m jump."""
-    from bench.ekf_accuracy import evaluate
+    from skidbench.bench.ekf_accuracy import evaluate
 
     gnss = GnssConfig(latency=0.1, dropouts=((4.0, 6.0),), outliers=((8.0, 5.0, 0.0),))
     res, s = evaluate(scenario, "B", gnss=gnss)
@@ -406,8 +405,8 @@ def test_closed_loop_with_latency_dropout_and_outlier(scenario, closed_loop) -> 
 def test_the_cached_chi2_bound_is_scipys_quantile() -> None:
     """The NEES bounds and gates (scipy.special's formula): scipy.stats' chi-square quantile,
     computed once per argument."""
-    from bench.estimator_scoring import chi2_bound
-    from controllers.uncertainty import chi2_quantile
+    from skidbench.bench.estimator_scoring import chi2_bound
+    from skidbench.controllers.uncertainty import chi2_quantile
 
     for p, dof in ((0.95, 3), (0.99, 6), (0.95, 3), (0.9999, 2), (0.95, 1)):
         assert chi2_bound(p, dof) == pytest.approx(float(chi2.ppf(p, dof)), rel=1e-12)

@@ -16,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from bench.ekf_accuracy import probed_run
-from bench.estimator_scoring import COMPONENTS, chi2_bound, consistency
-from bench.scenario import load_scenario
+from skidbench.bench.ekf_accuracy import probed_run
+from skidbench.bench.estimator_scoring import COMPONENTS, chi2_bound, consistency
+from skidbench.bench.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ["motion.L1=0.5", "motion.L2=0.3", "motion.phi=0.4", "motion.settle_time=0.2"]

@@ -7,11 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
-
-from bench.sensors import make_sensors
-from bench.simulate import run_direct
-from controllers.ekf import EkfConfig, EkfEstimator, _PlanarEKF
-from controllers.estimator import IdealEstimator
+from skidbench.bench.sensors import make_sensors
+from skidbench.bench.simulate import run_direct
+from skidbench.controllers.ekf import EkfConfig, EkfEstimator, _PlanarEKF
+from skidbench.controllers.estimator import IdealEstimator
 
 
 class PlainFilterpy(_PlanarEKF):

@@ -5,11 +5,10 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from bench.metrics import INDEX_KEYS, relative_difference
-from bench.plant.plant import Plant
-from bench.plant.reference import ReferencePlant
-from bench.simulate import run_direct
+from skidbench.bench.metrics import INDEX_KEYS, relative_difference
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.plant.reference import ReferencePlant
+from skidbench.bench.simulate import run_direct
 
 LEDGER_TERMS = ("kinetic_platform", "kinetic_wheels", "magnetic", "copper_loss", "gear_loss",
                 "tyre_slip", "rolling_resistance", "spin_friction")

@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from bench.can_run import run_on_bus
-from bench.cli import main
-from bench.estimator_choice import make_estimator
-from bench.scenario import load_scenario
-from controllers.ekf import EkfEstimator
-from controllers.estimator import IdealEstimator
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.cli import main
+from skidbench.bench.estimator_choice import make_estimator
+from skidbench.bench.scenario import load_scenario
+from skidbench.controllers.ekf import EkfEstimator
+from skidbench.controllers.estimator import IdealEstimator
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +40,7 @@ def test_ekf_sees_no_truth(ekf_runs) -> None:
     """The reference frames are on the bus, but the EKF never reads them."""
     sc = load_scenario(overrides=["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0",
                                   "motion.phi=1.0", "motion.settle_time=0.2"])
-    from bench.robot import RobotOptions
+    from skidbench.bench.robot import RobotOptions
 
     with_ref = run_on_bus(sc, "B", estimator=make_estimator(sc, "ekf"))
     without = run_on_bus(sc, "B", estimator=make_estimator(sc, "ekf"),

@@ -12,18 +12,18 @@ import can
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from skidbench.bench.cli import main
+from skidbench.bench.faults.inject import frame_target
+from skidbench.bench.faults.matrix import MATRIX_MOTION, STANDARD_FAULTS, check_rows
+from skidbench.bench.faults.run import run_with_faults
+from skidbench.bench.faults.spec import FaultError, parse_option, parse_tables
+from skidbench.bench.scenario import ScenarioError, from_dict, load_raw, load_scenario
+from skidbench.canbus.faults import CAN_ERR_BUSOFF, FaultBus, FrameFault
+from skidbench.canbus.inprocess import InProcessBus
+from skidbench.canbus.tracereader import read_trace
+from skidbench.firmware_model.thermal import ThermalParams, WindingTemperature
 
-import dbc
-from bench.cli import main
-from bench.faults.inject import frame_target
-from bench.faults.matrix import MATRIX_MOTION, STANDARD_FAULTS, check_rows
-from bench.faults.run import run_with_faults
-from bench.faults.spec import FaultError, parse_option, parse_tables
-from bench.scenario import ScenarioError, from_dict, load_raw, load_scenario
-from canbus.faults import CAN_ERR_BUSOFF, FaultBus, FrameFault
-from canbus.inprocess import InProcessBus
-from canbus.tracereader import read_trace
-from firmware_model.thermal import ThermalParams, WindingTemperature
+from skidbench import dbc
 
 
 @pytest.fixture(scope="module")
@@ -213,11 +213,11 @@ def test_bad_faults_are_one_line_errors(text, words) -> None:
 
 
 def test_the_frame_kinds_are_the_fault_layers() -> None:
-    import canbus.faults
-    from bench.faults import spec
+    import skidbench.canbus.faults
+    from skidbench.bench.faults import spec
 
-    assert spec.FRAME_KINDS == canbus.faults.FRAME_KINDS
-    assert set(spec.FRAME_PARAMS) == set(canbus.faults.FRAME_KINDS)
+    assert spec.FRAME_KINDS == skidbench.canbus.faults.FRAME_KINDS
+    assert set(spec.FRAME_PARAMS) == set(skidbench.canbus.faults.FRAME_KINDS)
 
 
 def test_scenario_faults_tables_round_trip_and_errors() -> None:
@@ -458,8 +458,8 @@ def test_duplicated_frames_from_the_start_still_configure_and_complete(sc) -> No
 def test_sweeps_and_campaigns_refuse_scenario_faults(tmp_path) -> None:
     from importlib import resources
 
-    from bench import sweep
-    from bench.scenario import DEFAULT_SCENARIO
+    from skidbench.bench import sweep
+    from skidbench.bench.scenario import DEFAULT_SCENARIO
 
     text = resources.files("bench").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
     path = tmp_path / "faulty.toml"
@@ -481,7 +481,7 @@ def test_the_controllers_own_bus_off_is_a_bus_error_not_a_crash(sc) -> None:
 def test_a_sagging_battery_obeys_its_equation_and_limits_the_applied_voltage(sc) -> None:
     from types import SimpleNamespace
 
-    from bench.faults.inject import RobotFaultSet
+    from skidbench.bench.faults.inject import RobotFaultSet
 
     spec = parse_option("supply_sag:U_oc=8,R_i=0.5")
     faults = RobotFaultSet([spec], sc)

@@ -1,8 +1,11 @@
 """Dependencies point one way: skidbench (the API) -> bench -> firmware_model, controllers ->
 canbus -> dbc.
 
-Every module of every project package is parsed with ``ast``, so imports inside
-functions (and under ``if TYPE_CHECKING``) count as much as those at the top.
+The project has one import name, ``skidbench``: the folders bench/, canbus/, ... are its
+subpackages ``skidbench.bench``, ``skidbench.canbus``, ... (setup.py maps them), and no
+module imports a folder's bare name. Every module of every project package is parsed
+with ``ast``, so imports inside functions (and under ``if TYPE_CHECKING``) count as much
+as those at the top.
 """
 
 from __future__ import annotations
@@ -25,6 +28,21 @@ ALLOWED: dict[str, frozenset[str]] = {
 """Project packages each package may import (besides itself and third-party code)."""
 
 PACKAGES = frozenset(ALLOWED)
+BARE = "bare "
+"""Prefix of a package imported by its folder's name instead of through ``skidbench``."""
+
+
+def _package_of(dotted: str) -> str | None:
+    """The project package a dotted import name lies in: ``skidbench.bench.x`` -> bench,
+    ``skidbench`` or ``skidbench.api`` -> skidbench; a bare ``bench.x`` -> 'bare bench'."""
+    parts = dotted.split(".")
+    if parts[0] == "skidbench":
+        if len(parts) > 1 and parts[1] in PACKAGES:
+            return parts[1]
+        return "skidbench"
+    if parts[0] in PACKAGES:
+        return BARE + parts[0]
+    return None
 
 
 def imported_packages(source: str, package: str) -> list[tuple[int, str]]:
@@ -34,13 +52,18 @@ def imported_packages(source: str, package: str) -> list[tuple[int, str]]:
         if isinstance(node, ast.Import):
             names = [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
-            # a relative import stays inside the module's own package
-            names = [package] if node.level else [node.module or ""]
+            if node.level:  # a relative import stays inside the module's own package
+                names = [package]
+            elif node.module == "skidbench":  # from skidbench import dbc: the subpackage
+                names = [f"skidbench.{alias.name}" for alias in node.names]
+            else:
+                names = [node.module or ""]
         else:
             continue
         for name in names:
-            top = name.split(".")[0]
-            if top in PACKAGES:
+            if name == package:
+                found.append((node.lineno, package))
+            elif (top := _package_of(name)) is not None:
                 found.append((node.lineno, top))
     return found
 
@@ -49,7 +72,7 @@ def violations(path: Path, package: str) -> list[str]:
     """Forbidden imports of one module, as 'file:line imports pkg'."""
     bad = []
     for line, top in imported_packages(path.read_text(), package):
-        if top != package and top not in ALLOWED[package]:
+        if top.startswith(BARE) or (top != package and top not in ALLOWED[package]):
             bad.append(f"{path.relative_to(ROOT)}:{line} imports {top}")
     return bad
 
@@ -70,12 +93,25 @@ def test_every_project_package_has_a_rule() -> None:
 def test_the_check_sees_function_level_and_relative_imports() -> None:
     source = ("import numpy\n"
               "def f():\n"
-              "    from bench.plant import Plant\n"
-              "    import firmware_model.drive\n"
+              "    from skidbench.bench.plant import Plant\n"
+              "    import skidbench.firmware_model.drive\n"
               "    from . import node\n"
-              "    from canbus import Frame\n")
+              "    from skidbench.canbus import Frame\n"
+              "    from skidbench import dbc, run\n"
+              "    import canbus.port\n")
     found = imported_packages(source, "controllers")
-    assert found == [(3, "bench"), (4, "firmware_model"), (5, "controllers"), (6, "canbus")]
+    assert found == [(3, "bench"), (4, "firmware_model"), (5, "controllers"), (6, "canbus"),
+                     (7, "dbc"), (7, "skidbench"), (8, "bare canbus")]
     forbidden = [top for _, top in found
                  if top != "controllers" and top not in ALLOWED["controllers"]]
-    assert forbidden == ["bench", "firmware_model"]
+    assert forbidden == ["bench", "firmware_model", "skidbench", "bare canbus"]
+
+
+@pytest.mark.parametrize("folder", ["tests", "benchmarks"])
+def test_nothing_imports_a_folder_by_its_bare_name(folder) -> None:
+    """Tests and benchmarks import the project as an installed user does: skidbench.*."""
+    bare = [f"{path.relative_to(ROOT)}:{line} imports {top}"
+            for path in sorted((ROOT / folder).rglob("*.py"))
+            for line, top in imported_packages(path.read_text(), "")
+            if top.startswith(BARE)]
+    assert bare == []

@@ -9,9 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from firmware_model.gnss import Gnss, GnssConfig, antenna_truth
-from firmware_model.imu import (
+from skidbench.firmware_model.gnss import Gnss, GnssConfig, antenna_truth
+from skidbench.firmware_model.imu import (
     DEG,
     MICRO_G,
     Imu,
@@ -226,8 +225,8 @@ def test_gnss_reproducible_for_a_seed() -> None:
 
 # ----------------------------------------------------------------------------- in the loop
 def test_simulated_sensors_in_the_direct_loop(scenario) -> None:
-    from bench.sensors import SimulatedSensors
-    from bench.simulate import run_direct
+    from skidbench.bench.sensors import SimulatedSensors
+    from skidbench.bench.simulate import run_direct
 
     sc = replace(scenario, motion=replace(scenario.motion, L1=0.5, L2=0.5, settle_time=0.2))
 
@@ -318,7 +317,7 @@ def test_imu_samples_are_the_numpy_models_bit_for_bit(cfg: ImuConfig) -> None:
 
 
 def test_quantise_is_numpy_rint() -> None:
-    from firmware_model.imu import quantise
+    from skidbench.firmware_model.imu import quantise
 
     values = [-0.0, 0.0, -0.3, 0.3, 2.5, -2.5, 3.5, -1e-300, 1e300, math.inf, -math.inf,
               math.nan, 0.00025, -0.00075, 123.456789]

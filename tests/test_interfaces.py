@@ -9,12 +9,11 @@ import time
 
 import can
 import pytest
-
-from bench.can_run import run_on_bus
-from bench.cli import main
-from bench.scenario import load_scenario
-from canbus.inprocess import InProcessBus
-from canbus.interfaces import (
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.cli import main
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.inprocess import InProcessBus
+from skidbench.canbus.interfaces import (
     BusError,
     BusSettings,
     available_interfaces,
@@ -124,7 +123,7 @@ def test_bitrate_reaches_the_bus(monkeypatch) -> None:
         seen.update(kwargs)
         return real_bus(*args, **kwargs)
 
-    monkeypatch.setattr("canbus.interfaces.can.Bus", spy)
+    monkeypatch.setattr("skidbench.canbus.interfaces.can.Bus", spy)
     bus = open_bus(resolve("virtual", "rate-test", 125000))
     bus.shutdown()
     assert seen["bitrate"] == 125000 and seen["interface"] == "virtual"

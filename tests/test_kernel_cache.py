@@ -18,7 +18,7 @@ PACKAGES = ("bench", "controllers", "firmware_model", "dbc")
 PLANT_RUN = """
 import os, sys
 from pathlib import Path
-import bench.plant.plant as plant_mod
+import skidbench.bench.plant.plant as plant_mod
 assert Path(plant_mod.__file__).is_relative_to(Path(sys.argv[1])), plant_mod.__file__
 probe = Path(sys.argv[1]) / "bench" / "plant" / "probe"
 try:
@@ -27,9 +27,9 @@ except OSError:
     pass
 else:
     raise SystemExit(77)  # the copy is writable: the test would prove nothing
-from bench.plant.jit import CACHE_DIR, cache_misses
-from bench.plant.plant import Plant, _compiled_functions
-from bench.scenario import load_scenario
+from skidbench.bench.plant.jit import CACHE_DIR, cache_misses
+from skidbench.bench.plant.plant import Plant, _compiled_functions
+from skidbench.bench.scenario import load_scenario
 p = Plant(load_scenario())
 p.step([6.0] * 4, 0.005)
 hits = sum(sum(f.stats.cache_hits.values()) for f in _compiled_functions())
@@ -130,7 +130,7 @@ def test_no_writable_cache_still_runs(site, tmp_path) -> None:
 
 
 def test_cache_directory_follows_the_sources(monkeypatch) -> None:
-    from bench.plant import jit
+    from skidbench.bench.plant import jit
 
     assert jit.CACHE_DIR.name == f"kernel-{jit.source_hash()}"
     monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere")
@@ -142,7 +142,7 @@ def test_compile_notice_one_line_only_when_compiling() -> None:
     import time
     from types import SimpleNamespace
 
-    from bench.plant import jit
+    from skidbench.bench.plant import jit
 
     Fake = SimpleNamespace(stats=SimpleNamespace(cache_misses={}))  # a dispatcher's stats
 

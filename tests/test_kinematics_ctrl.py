@@ -6,22 +6,21 @@ import math
 
 import numpy as np
 import pytest
-
-from controllers.config import DriveModel, Gains, Geometry
-from controllers.drive_model import InverseDriveModel, static_gain
-from controllers.estimator import (
+from skidbench.controllers.config import DriveModel, Gains, Geometry
+from skidbench.controllers.drive_model import InverseDriveModel, static_gain
+from skidbench.controllers.estimator import (
     Estimator,
     IdealEstimator,
     PlatformEstimate,
     SensorSample,
 )
-from controllers.kinematics import (
+from skidbench.controllers.kinematics import (
     forward_kinematics,
     inverse_kinematics,
     slip_velocities,
     wheel_centre_velocity_x,
 )
-from controllers.pid import PID
+from skidbench.controllers.pid import PID
 
 GEO = Geometry(L=0.45, W=0.50, r=0.125)
 DRIVE = DriveModel(

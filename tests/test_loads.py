@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
-from bench.plant.constants import G, PlantConstants
-from bench.plant.loads import normal_forces
+from skidbench.bench.plant.constants import G, PlantConstants
+from skidbench.bench.plant.loads import normal_forces
 
 
 def test_static_split_follows_centre_of_mass(scenario) -> None:

@@ -5,8 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from bench.plant.plant import Plant, substep_count
+from skidbench.bench.plant.plant import Plant, substep_count
 
 
 def test_substep_count_bounds_the_substep() -> None:

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
-from dbc import default_codec, heartbeat_frame_name
-from firmware_model.nmt import NmtCommand, NmtSlave, NmtState
+from skidbench.dbc import default_codec, heartbeat_frame_name
+from skidbench.firmware_model.nmt import NmtCommand, NmtSlave, NmtState
 
 S = NmtState
 C = NmtCommand

@@ -15,15 +15,20 @@ import canopen
 import pytest
 from canopen.objectdictionary import ODVariable, import_od
 from canopen.sdo import SdoAbortedError, SdoClient
+from skidbench.canbus import Frame, RawFrame
+from skidbench.firmware_model import pdo
+from skidbench.firmware_model.cia402 import Cia402State
+from skidbench.firmware_model.dictionary import (
+    DRIVE_EDS,
+    SENSOR_EDS,
+    DeviceDictionary,
+    load_dictionary,
+)
+from skidbench.firmware_model.drive import DriveConfig, DriveDevice
+from skidbench.firmware_model.nmt import NmtState
+from skidbench.firmware_model.sensor_nodes import GnssNode, ImuNode, RefPoseNode
 
-import dbc
-from canbus import Frame, RawFrame
-from firmware_model import pdo
-from firmware_model.cia402 import Cia402State
-from firmware_model.dictionary import DRIVE_EDS, SENSOR_EDS, DeviceDictionary, load_dictionary
-from firmware_model.drive import DriveConfig, DriveDevice
-from firmware_model.nmt import NmtState
-from firmware_model.sensor_nodes import GnssNode, ImuNode, RefPoseNode
+from skidbench import dbc
 
 CODEC = dbc.default_codec()
 NODE = 2
@@ -498,9 +503,9 @@ def test_the_shared_parsed_dictionaries_are_left_as_parsed_by_a_run() -> None:
     """Devices of a node id share its parsed dictionary, run after run: a bus run (SDO
     configuration included) changes none of it, and a value one drive is given by SDO is
     not the next robot's (it starts from the EDS defaults)."""
-    from bench.can_run import run_on_bus
-    from bench.robot import EmulatedRobot
-    from bench.scenario import load_scenario
+    from skidbench.bench.can_run import run_on_bus
+    from skidbench.bench.robot import EmulatedRobot
+    from skidbench.bench.scenario import load_scenario
 
     short_scenario = load_scenario(overrides=["motion.L1=0.8", "motion.L2=0.8",
                                               "motion.R_t=1.0", "motion.phi=1.0",

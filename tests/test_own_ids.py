@@ -8,12 +8,12 @@ import socket
 
 import can
 import pytest
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.interfaces import BusSettings, open_bus
+from skidbench.canbus.port import CanPort
 
-import dbc
-from bench.can_run import run_on_bus
-from bench.scenario import load_scenario
-from canbus.interfaces import BusSettings, open_bus
-from canbus.port import CanPort
+from skidbench import dbc
 
 TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
         "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.3"]
@@ -179,8 +179,8 @@ def test_the_port_claims_the_dbc_senders_ids() -> None:
 
 def test_metrics_json_lists_foreign_and_malformed_frames(tmp_path, monkeypatch) -> None:
     """The CLI writes what the port counted (per ID, per reason) into metrics.json."""
-    import bench.can_run as can_run
-    from bench.cli import main
+    import skidbench.bench.can_run as can_run
+    from skidbench.bench.cli import main
 
     real = can_run.run_on_bus
 
@@ -222,7 +222,7 @@ def test_a_trace_replayed_onto_the_robots_ids_is_reported_by_the_plant_once(tiny
     replayed = [_frame(tpdo, bytes(8))] * 300 + [_frame(0x702, b"\x05")] * 3
     setup, opened = _inject(settings, 40, replayed)
     setup, box = _capture_robot(setup)
-    caplog.set_level("WARNING", logger="bench.robot")
+    caplog.set_level("WARNING", logger="skidbench.bench.robot")
     try:
         run_on_bus(tiny, "A", interface=settings, setup=setup)
     finally:
@@ -230,7 +230,7 @@ def test_a_trace_replayed_onto_the_robots_ids_is_reported_by_the_plant_once(tiny
             bus.shutdown()
     report = box["robot"].second_producer
     assert report is not None and "node 2 (DRIVE2)" in report and f"0x{tpdo:03X}" in report
-    warnings = [r for r in caplog.records if r.name == "bench.robot"]
+    warnings = [r for r in caplog.records if r.name == "skidbench.bench.robot"]
     assert len(warnings) == 1 and report in warnings[0].getMessage()  # once, for 303 frames
     assert box["robot"].port.stats.foreign[tpdo] == 300
 

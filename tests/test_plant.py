@@ -6,13 +6,12 @@ import math
 
 import numpy as np
 import pytest
-
-from bench.plant.constants import G, PlantConstants
-from bench.plant.dynamics import I0, N_DYN, OMEGA, VCX, VCY, W0, rhs
-from bench.plant.integrator import GAMMA, w_solve
-from bench.plant.loads import normal_forces, patch_radii
-from bench.plant.plant import Plant
-from bench.scenario import load_scenario
+from skidbench.bench.plant.constants import G, PlantConstants
+from skidbench.bench.plant.dynamics import I0, N_DYN, OMEGA, VCX, VCY, W0, rhs
+from skidbench.bench.plant.integrator import GAMMA, w_solve
+from skidbench.bench.plant.loads import normal_forces, patch_radii
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.scenario import load_scenario
 
 
 def run(plant: Plant, u, seconds: float, Ts: float = 0.005) -> None:
@@ -123,7 +122,7 @@ def test_in_place_turn_slip_follows_the_sliding_velocity() -> None:
 
 
 def test_left_and_right_turns_mirror(scenario) -> None:
-    from bench.simulate import run_direct
+    from skidbench.bench.simulate import run_direct
 
     left = run_direct(load_scenario(overrides=["motion.R_t=1.5"]), "A").recorder.arrays()
     right = run_direct(load_scenario(overrides=["motion.R_t=-1.5"]), "A").recorder.arrays()
@@ -147,7 +146,7 @@ def test_structured_solve_equals_dense_solve(scenario) -> None:
     g = GAMMA * 0.001
     A = np.zeros((N_DYN, N_DYN))
     G_t = p.torque_per_amp
-    from bench.plant.dynamics import rolling_slope, spin_torque_slope
+    from skidbench.bench.plant.dynamics import rolling_slope, spin_torque_slope
 
     for j in range(4):
         cx, cy, dx, dy = c.cx[j], c.cy[j], p.dx[j], p.dy[j]
@@ -224,8 +223,8 @@ def test_steady_turn_force_balance() -> None:
 
 def test_inlined_tyre_code_matches_the_tyre_functions(scenario) -> None:
     """rhs calls the tyre functions and the current limiter; its contact record must agree."""
-    from bench.plant.dynamics import applied_voltage
-    from bench.plant.tyre import dugoff, friction, slip_angle_tan, slip_ratio
+    from skidbench.bench.plant.dynamics import applied_voltage
+    from skidbench.bench.plant.tyre import dugoff, friction, slip_angle_tan, slip_ratio
 
     p = PlantConstants.from_scenario(scenario)
     rng = np.random.default_rng(7)
@@ -255,8 +254,8 @@ def test_inlined_tyre_code_matches_the_tyre_functions(scenario) -> None:
 
 def test_snapshot_fields_read_their_observation_slots() -> None:
     """PlantSnapshot.from_observation (positional, for speed) puts every value in its field."""
-    from bench.plant.observe import N_OBSERVATION, OBSERVATION
-    from bench.plant.plant import PlantSnapshot
+    from skidbench.bench.plant.observe import N_OBSERVATION, OBSERVATION
+    from skidbench.bench.plant.plant import PlantSnapshot
 
     s = PlantSnapshot.from_observation([float(i) for i in range(N_OBSERVATION)])
     wheels = {"omega": "omega", "current": "i", "u": "u", "Fz": "Fz", "Fx": "Fx", "Fy": "Fy",

@@ -10,15 +10,14 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-
-from bench import plots
-from bench.metrics import INDEX_KEYS, quality_indexes
-from bench.report import findings, group_order, paper_comparison, write_report
-from bench.scenario import load_scenario
-from bench.simulate import run_direct
-from bench.table import format_csv, format_markdown
-from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS
-from controllers.trajectory import DesiredTrajectory
+from skidbench.bench import plots
+from skidbench.bench.metrics import INDEX_KEYS, quality_indexes
+from skidbench.bench.report import findings, group_order, paper_comparison, write_report
+from skidbench.bench.scenario import load_scenario
+from skidbench.bench.simulate import run_direct
+from skidbench.bench.table import format_csv, format_markdown
+from skidbench.bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS
+from skidbench.controllers.trajectory import DesiredTrajectory
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SHORT = ["motion.L1=0.6", "motion.L2=0.6", "motion.phi=0.5", "motion.settle_time=0.2"]

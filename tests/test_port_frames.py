@@ -8,11 +8,11 @@ import logging
 
 import can
 import pytest
+from skidbench.bench.can_run import port_summary
+from skidbench.canbus import CanPort, RawFrame
+from skidbench.canbus.interfaces import open_bus
 
-import dbc
-from bench.can_run import port_summary
-from canbus import CanPort, RawFrame
-from canbus.interfaces import open_bus
+from skidbench import dbc
 
 CODEC = dbc.default_codec()
 _channels = itertools.count()
@@ -42,7 +42,7 @@ def test_sync_without_data_is_a_sync(pair) -> None:
 
 def test_short_frames_are_counted_per_id_and_said_once_per_port(pair, caplog) -> None:
     port, other = pair
-    caplog.set_level(logging.WARNING, logger="canbus.port")
+    caplog.set_level(logging.WARNING, logger="skidbench.canbus.port")
     for data in (b"\x37\x02", b"\x37", b""):
         send(other, 0x181, data)
     send(other, 0x701, b"")
@@ -88,7 +88,7 @@ def test_sent_data_deep_copies_as_an_independent_plain_bytearray() -> None:
     """The port's message data (cheap to deep-copy for python-can's virtual bus) is a bytearray."""
     import copy
 
-    from canbus.port import WireData
+    from skidbench.canbus.port import WireData
 
     data = WireData(b"\x01\x02\x03")
     twin = copy.deepcopy(data)
@@ -100,7 +100,7 @@ def test_sent_data_deep_copies_as_an_independent_plain_bytearray() -> None:
 
 def test_sent_messages_are_python_cans_own() -> None:
     """The port builds its messages slot by slot: every slot as can.Message sets it."""
-    from canbus.port import WireData, _wire_message
+    from skidbench.canbus.port import WireData, _wire_message
 
     data = WireData(b"\x01\x02\x03")
     ours = _wire_message(0.25, 0x181, data)

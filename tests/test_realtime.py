@@ -13,11 +13,10 @@ import time
 from typing import Any
 
 import pytest
-
-from bench.can_run import degraded_warning, run_on_bus, timing_summary
-from bench.scenario import load_scenario
-from controllers.node import Outcome, Timing
-from controllers.realtime import SyncClock
+from skidbench.bench.can_run import degraded_warning, run_on_bus, timing_summary
+from skidbench.bench.scenario import load_scenario
+from skidbench.controllers.node import Outcome, Timing
+from skidbench.controllers.realtime import SyncClock
 
 TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
         "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.5"]
@@ -130,8 +129,8 @@ def test_missing_frames_above_one_percent_warn_once_and_mark_the_run_degraded(
     point of cycles whose loop came late, which the node extends up to 0.9 Ts, so a
     loaded machine made a delayed-frame version of this test flaky. The trickle test
     above has frames that come late.)"""
-    import bench.can_run as can_run
-    from bench.cli import main
+    import skidbench.bench.can_run as can_run
+    from skidbench.bench.cli import main
 
     real = can_run.run_on_bus
     monkeypatch.setattr(can_run, "run_on_bus", lambda sc, letter, **kw: real(

@@ -14,13 +14,12 @@ from pathlib import Path
 
 import can
 import pytest
-
-from bench.cli import main
-from bench.faults.matrix import MATRIX_MOTION
+from skidbench.bench.cli import main
+from skidbench.bench.faults.matrix import MATRIX_MOTION
 
 SHORT = [a for kv in MATRIX_MOTION for a in ("--set", kv)]
 """A 0.8 s manoeuvre."""
-CLI = [sys.executable, "-m", "bench.cli"]
+CLI = [sys.executable, "-m", "skidbench.bench.cli"]
 EARLIER = {"metrics.json": '{"earlier": true}\n', "timeseries.csv": "t\n0\n",
            "trace.log": "(1700000000.000000) can0 080#01\n"}
 
@@ -61,7 +60,7 @@ def test_a_vary_key_given_twice_is_refused(tmp_path, capsys) -> None:
 # ------------------------------------------------------------------ campaign size
 def test_a_campaign_above_the_bound_is_refused_and_a_large_one_needs_yes(tmp_path,
                                                                           capsys) -> None:
-    from bench.campaign.plan import CONFIRM_RUNS, MAX_RUNS
+    from skidbench.bench.campaign.plan import CONFIRM_RUNS, MAX_RUNS
 
     out = tmp_path / "mc"
     _refused(capsys, ["montecarlo", "--samples", "1000000", "--out", str(out)],
@@ -129,10 +128,10 @@ def _flooded_port(n: int):
     import tracemalloc
 
     import numpy as np
+    from skidbench.canbus.faults import random_messages
+    from skidbench.canbus.port import CanPort
 
-    import dbc
-    from canbus.faults import random_messages
-    from canbus.port import CanPort
+    from skidbench import dbc
 
     bus = can.Bus(interface="virtual", channel=f"i19-flood-{n}")
     port = CanPort(bus, dbc.default_codec(), simulated=True, cycle_period=0.005)
@@ -153,8 +152,8 @@ def _flooded_port(n: int):
 def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
     """10x the random frames: the per-ID statistics, their metrics.json entry and the
     memory the port holds stay bounded (top IDs plus others), every frame still counted."""
-    from bench.can_run import MALFORMED_IDS_SHOWN, port_summary
-    from canbus.port import MALFORMED_KEYS
+    from skidbench.bench.can_run import MALFORMED_IDS_SHOWN, port_summary
+    from skidbench.canbus.port import MALFORMED_KEYS
 
     _flooded_port(500)  # caches of the first flood (decoders, log records) out of the way
     small, held_small = _flooded_port(5_000)
@@ -296,7 +295,7 @@ SWEEP_SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "mot
 
 
 def test_a_sweep_above_its_bound_is_refused(tmp_path, capsys) -> None:
-    from bench.sweep import MAX_RUNS
+    from skidbench.bench.sweep import MAX_RUNS
 
     values = [f"{0.2 + 0.001 * k:.3f}" for k in range(MAX_RUNS // 4 + 1)]
     _refused(capsys, ["sweep", "--param", "motion.v_d", "--values", *values, "--direct",
@@ -334,7 +333,7 @@ def test_an_interrupted_sweep_keeps_its_runs_and_resumes(tmp_path, monkeypatch,
     kept = data["runs"]["finished"]
     assert data["complete"] is False and 2 <= kept < 16 and len(data["results"]) == kept
     assert (out / "sweep.csv").read_text().count("\n") == kept + 1
-    import bench.simulate as simulate
+    import skidbench.bench.simulate as simulate
 
     real, calls = simulate.run_direct, []
 
@@ -366,7 +365,7 @@ def test_a_failure_after_the_trace_is_opened_never_replaces_the_earlier_trace(
         tmp_path, monkeypatch, capsys) -> None:
     """An internal error once the run's trace is open: exit 1, the earlier trace.log and
     metrics.json as they were, the failed run's trace beside them under its partial name."""
-    import bench.can_run as can_run
+    import skidbench.bench.can_run as can_run
 
     def broken(*args, **kwargs):
         raise RuntimeError("boom after the run")
@@ -413,9 +412,9 @@ def test_a_result_directory_holds_one_runs_files(tmp_path) -> None:
 
 
 def test_a_direct_comparison_leaves_no_bus_trace_behind(tmp_path, monkeypatch) -> None:
-    import bench.report
+    import skidbench.bench.report
 
-    monkeypatch.setattr(bench.report, "write_report", lambda *a, **k: None)  # no figures
+    monkeypatch.setattr(skidbench.bench.report, "write_report", lambda *a, **k: None)  # no figures
     out = tmp_path / "cmp"
     for letter in "AB":
         (out / letter).mkdir(parents=True)

@@ -32,14 +32,13 @@ import random
 
 import numpy as np
 import pytest
-
-from bench.can_run import run_on_bus
-from bench.cli import main
-from bench.metrics import INDEX_KEYS
-from bench.replay import parse_trace, replay
-from bench.scenario import load_scenario
-from bench.timeseries import read_csv
-from canbus.tracereader import frame_problem, read_line
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.cli import main
+from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.bench.replay import parse_trace, replay
+from skidbench.bench.scenario import load_scenario
+from skidbench.bench.timeseries import read_csv
+from skidbench.canbus.tracereader import frame_problem, read_line
 
 SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
          "motion.settle_time=0.2"]

@@ -22,11 +22,10 @@ from pathlib import Path
 
 import can
 import pytest
-
-from bench.can_run import run_on_bus
-from bench.cli import main
-from bench.replay import GAP_PERIODS, replay, replay_trace
-from bench.scenario import load_scenario
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.cli import main
+from skidbench.bench.replay import GAP_PERIODS, replay, replay_trace
+from skidbench.bench.scenario import load_scenario
 
 SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
          "motion.settle_time=0.2"]
@@ -164,7 +163,7 @@ def test_cli_exits_1_on_a_partial_replay_unless_accepted(tmp_path, sc, lines, ca
 
 def test_a_trace_longer_than_the_bound_is_read_but_not_held(tmp_path, sc, lines, monkeypatch
                                                             ) -> None:
-    import bench.replay as rp
+    import skidbench.bench.replay as rp
 
     monkeypatch.setattr(rp, "MAX_CYCLES", 300)
     m = replay(_write(tmp_path / "t.log", lines), sc)
@@ -174,7 +173,7 @@ def test_a_trace_longer_than_the_bound_is_read_but_not_held(tmp_path, sc, lines,
 
 
 def test_lost_syncs_rebuilt_are_bounded_by_the_syncs_read(tmp_path, sc, monkeypatch) -> None:
-    import bench.replay as rp
+    import skidbench.bench.replay as rp
 
     monkeypatch.setattr(rp, "MAX_RESTORED_GAP", 10)
     # 100 SYNCs without timestamps, each claiming 20 lost before it (a counter step of 21)

@@ -10,15 +10,14 @@ import time
 from pathlib import Path
 
 import pytest
-
-from bench.cli import main
-from bench.outputs import write_json
-from bench.timeseries import Recorder
+from skidbench.bench.cli import main
+from skidbench.bench.outputs import write_json
+from skidbench.bench.timeseries import Recorder
 
 TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
         "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.3"]
 SET_TINY = [a for kv in TINY for a in ("--set", kv)]
-CLI = [sys.executable, "-m", "bench.cli"]
+CLI = [sys.executable, "-m", "skidbench.bench.cli"]
 EARLIER = {"metrics.json": '{"earlier": true}\n', "timeseries.csv": "t\n0\n",
            "trace.log": "(1700000000.000000) can0 080#01\n"}
 
@@ -82,7 +81,7 @@ def test_openloop_bounds_and_supply(tmp_path, capsys) -> None:
     assert main(["openloop", "--voltage=24,24,24,24", "--duration", "0.2", "--out", out]) == 0
     summary = json.loads((Path(out) / "summary.json").read_text())
     assert summary["voltage_command"] == [24.0] * 4
-    from bench.timeseries import read_csv
+    from skidbench.bench.timeseries import read_csv
 
     series = read_csv(Path(out) / "timeseries.csv")  # u1..u4: what the plant applied
     assert summary["voltage_applied_final"] == pytest.approx(
@@ -91,8 +90,8 @@ def test_openloop_bounds_and_supply(tmp_path, capsys) -> None:
 
 
 def test_library_runs_are_bounded_too(scenario) -> None:
-    from bench.scenario import ScenarioError, load_scenario
-    from bench.simulate import run_direct
+    from skidbench.bench.scenario import ScenarioError, load_scenario
+    from skidbench.bench.simulate import run_direct
 
     long = load_scenario(overrides=["motion.settle_time=599", "control.Ts=0.001"])
     with pytest.raises(ScenarioError, match="60000 periods"):
@@ -115,7 +114,7 @@ def test_a_write_that_fails_leaves_the_earlier_file(tmp_path) -> None:
     class BoomError(Exception):
         pass
 
-    import bench.timeseries as ts
+    import skidbench.bench.timeseries as ts
 
     real = ts.csv.writer
 
@@ -162,7 +161,7 @@ def test_a_killed_run_leaves_the_earlier_run_whole_and_its_own_trace_partial(tmp
 
 def test_an_interrupted_comparison_says_so_and_keeps_no_stale_report(tmp_path, monkeypatch,
                                                                      capsys) -> None:
-    import bench.cli as cli
+    import skidbench.bench.cli as cli
 
     out = tmp_path / "cmp"
     out.mkdir()

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+from skidbench.bench.robot import RECORD_LENGTH, EmulatedRobot, RobotNode
+from skidbench.bench.timeseries import PLANT_COLUMNS, plant_row
+from skidbench.canbus.interfaces import open_bus
+from skidbench.canbus.port import CanPort
 
-import dbc
-from bench.robot import RECORD_LENGTH, EmulatedRobot, RobotNode
-from bench.timeseries import PLANT_COLUMNS, plant_row
-from canbus.interfaces import open_bus
-from canbus.port import CanPort
+from skidbench import dbc
 
 ENABLE = (0x06, 0x0F)
 
@@ -83,8 +83,8 @@ def test_a_robot_failure_while_the_controller_waits_stops_the_robot_not_the_cont
         scenario) -> None:
     """Lockstep in one process the controller's port has the robot answer (serve_peer): a
     fault in the robot then ends the robot's task with it, and the controller stops safely."""
-    from bench.can_run import run_on_bus
-    from bench.scenario import load_scenario
+    from skidbench.bench.can_run import run_on_bus
+    from skidbench.bench.scenario import load_scenario
 
     tiny = load_scenario(overrides=["motion.L1=0.3", "motion.L2=0.3", "motion.R_t=1.0",
                                     "motion.phi=0.3", "motion.settle_time=0.0"])

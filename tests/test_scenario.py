@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
-from bench.scenario import ScenarioError, load_scenario, parameter_table
-from bench.terrain import SURFACES
+from skidbench.bench.scenario import ScenarioError, load_scenario, parameter_table
+from skidbench.bench.terrain import SURFACES
 
 
 def test_default_matches_design(scenario) -> None:

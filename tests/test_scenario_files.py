@@ -12,9 +12,8 @@ import os
 from pathlib import Path
 
 import pytest
-
-from bench.cli import main
-from bench.scenario import MAX_SCENARIO_BYTES, ScenarioError, load_scenario
+from skidbench.bench.cli import main
+from skidbench.bench.scenario import MAX_SCENARIO_BYTES, ScenarioError, load_scenario
 
 
 def _cli_error(tmp_path: Path, capsys, *args: str) -> str:

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from bench.ekf_accuracy import evaluate
-from bench.estimator_choice import make_estimator
-from bench.plant.plant import Plant
-from bench.robot import EmulatedRobot
-from bench.scenario import load_scenario
-from bench.sensors import SimulatedSensors, make_sensors
+from skidbench.bench.ekf_accuracy import evaluate
+from skidbench.bench.estimator_choice import make_estimator
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.robot import EmulatedRobot
+from skidbench.bench.scenario import load_scenario
+from skidbench.bench.sensors import SimulatedSensors, make_sensors
 
 OVERRIDES = ["imu.gyro_noise_density=0.01", "imu.mount_x=0.12", "imu.accel_bias_max=0.05",
              "gnss.latency=0.1", "gnss.pos_sigma=0.5"]
@@ -70,7 +69,7 @@ def test_evaluate_uses_the_scenario_sections_unless_replaced(sc) -> None:
 def test_call_carries_every_other_field_over(sc) -> None:
     from dataclasses import fields
 
-    from controllers.estimator import SensorSample
+    from skidbench.controllers.estimator import SensorSample
 
     s = make_sensors(sc)
     snap = Plant(sc).snapshot()
@@ -93,8 +92,8 @@ def test_call_carries_every_other_field_over(sc) -> None:
 def test_measuring_an_observation_list_equals_measuring_its_snapshot(sc, sampling) -> None:
     """The robot's per-SYNC path (an observation list) gives what a snapshot gives, draw for
     draw: same IMU samples, same GNSS fixes, same noise streams afterwards."""
-    from bench.plant.observe import N_OBSERVATION, O_T
-    from bench.plant.plant import PlantSnapshot
+    from skidbench.bench.plant.observe import N_OBSERVATION, O_T
+    from skidbench.bench.plant.plant import PlantSnapshot
 
     a = make_sensors(sc, imu_sampling=sampling)
     b = make_sensors(sc, imu_sampling=sampling)

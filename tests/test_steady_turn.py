@@ -5,8 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from bench.scenario import load_scenario
+from skidbench.bench.scenario import load_scenario
 
 STEADY_TURN_PY = Path(__file__).resolve().parents[1] / "benchmarks" / "steady_turn.py"
 

@@ -9,15 +9,15 @@ import time
 
 import can
 import pytest
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.plant.dynamics import X as X_STATE
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.robot import EmulatedRobot, RobotNode, RobotOptions
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.interfaces import open_bus
+from skidbench.canbus.port import CanPort
 
-import dbc
-from bench.can_run import run_on_bus
-from bench.plant.dynamics import X as X_STATE
-from bench.plant.plant import Plant
-from bench.robot import EmulatedRobot, RobotNode, RobotOptions
-from bench.scenario import load_scenario
-from canbus.interfaces import open_bus
-from canbus.port import CanPort
+from skidbench import dbc
 
 TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
         "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0"]

@@ -6,11 +6,10 @@ import csv
 import json
 
 import pytest
-
-from bench import sweep as sw
-from bench.cli import main
-from bench.metrics import INDEX_KEYS
-from bench.scenario import ScenarioError
+from skidbench.bench import sweep as sw
+from skidbench.bench.cli import main
+from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.bench.scenario import ScenarioError
 
 SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
          "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]

@@ -9,15 +9,14 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-
-from bench import plots
-from bench.campaign.plan import Campaign, CampaignError, parse_key, parse_vary
-from bench.plant.dynamics import N_STATE, VCX, W0, X, Y, rhs
-from bench.plant.loads import normal_forces, patch_radii
-from bench.plant.patches import ground_at, patch_weight, signed_distance, smooth_step
-from bench.plant.plant import Plant
-from bench.plant.reference import ReferencePlant
-from bench.scenario import (
+from skidbench.bench import plots
+from skidbench.bench.campaign.plan import Campaign, CampaignError, parse_key, parse_vary
+from skidbench.bench.plant.dynamics import N_STATE, VCX, W0, X, Y, rhs
+from skidbench.bench.plant.loads import normal_forces, patch_radii
+from skidbench.bench.plant.patches import ground_at, patch_weight, signed_distance, smooth_step
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.plant.reference import ReferencePlant
+from skidbench.bench.scenario import (
     ScenarioError,
     apply_overrides,
     from_dict,
@@ -25,8 +24,8 @@ from bench.scenario import (
     load_scenario,
     shipped_scenarios,
 )
-from bench.terrain import SURFACES, pack_patches, scenario_outlines
-from controllers.trajectory import DesiredTrajectory
+from skidbench.bench.terrain import SURFACES, pack_patches, scenario_outlines
+from skidbench.controllers.trajectory import DesiredTrajectory
 
 ICE = SURFACES["ice"]
 RIGHT_ON_ICE = {"x_min": 0.5, "x_max": 3.0, "y_min": -1.0, "y_max": 0.0, "surface": "ice"}
@@ -41,7 +40,7 @@ def scenario_with(*patches: dict) -> object:
 
 def packed(*patches: dict) -> np.ndarray:
     """The kernel's parameter vector of a scenario with these patches."""
-    from bench.plant.constants import PlantConstants
+    from skidbench.bench.plant.constants import PlantConstants
 
     return PlantConstants.from_scenario(scenario_with(*patches)).packed
 
@@ -159,7 +158,7 @@ def test_pack_layout_matches_the_kernel() -> None:
 
 # ----------------------------------------------------------------- physics
 def test_each_wheel_takes_the_ground_at_its_own_contact_point() -> None:
-    from bench.plant.constants import PlantConstants
+    from skidbench.bench.plant.constants import PlantConstants
 
     sc = scenario_with({**RIGHT_ON_ICE, "x_min": -1.0})  # the right wheels of a robot at rest
     p = PlantConstants.from_scenario(sc)

@@ -9,15 +9,15 @@ import time
 
 import can
 import pytest
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.cli import main
+from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.bench.replay import replay
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.busload import frame_bits
+from skidbench.canbus.trace import SIM_EPOCH, CandumpWriter, TraceError, TraceWriter, trace_format
 
-import dbc
-from bench.can_run import run_on_bus
-from bench.cli import main
-from bench.metrics import INDEX_KEYS
-from bench.replay import replay
-from bench.scenario import load_scenario
-from canbus.busload import frame_bits
-from canbus.trace import SIM_EPOCH, CandumpWriter, TraceError, TraceWriter, trace_format
+from skidbench import dbc
 
 TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
         "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.1"]
@@ -67,9 +67,8 @@ def test_trace_names_python_can_cannot_write(name, text) -> None:
 def test_every_offered_format_is_one_python_can_reads() -> None:
     """What the bench writes it can replay: the offered formats are python-can's readers'."""
     from can.io.logger import MESSAGE_WRITERS
-
-    from canbus.trace import trace_formats
-    from canbus.tracereader import reader_formats
+    from skidbench.canbus.trace import trace_formats
+    from skidbench.canbus.tracereader import reader_formats
 
     offered = set(trace_formats())
     assert offered <= set(reader_formats()) and offered <= set(MESSAGE_WRITERS)
@@ -170,7 +169,7 @@ def test_mf4_replays_to_the_same_indexes(sc, log_run, tmp_path) -> None:
 
 
 def test_trace_writer_flushes_text_within_50_ms_and_closes_twice(tmp_path) -> None:
-    from canbus.trace import FLUSH_INTERVAL
+    from skidbench.canbus.trace import FLUSH_INTERVAL
 
     for name in ("t.asc", "t.log"):
         w = TraceWriter(tmp_path / name)

@@ -8,9 +8,8 @@ import math
 import numpy as np
 import pytest
 from scipy.integrate import quad, solve_ivp
-
-from controllers.config import MotionSpec
-from controllers.trajectory import (
+from skidbench.controllers.config import MotionSpec
+from skidbench.controllers.trajectory import (
     DesiredSample,
     DesiredTrajectory,
     TrajectoryError,
@@ -214,7 +213,7 @@ def test_desired_trajectory_is_built_once_per_spec() -> None:
 def test_memoised_samples_are_the_evaluated_floats(monkeypatch: pytest.MonkeyPatch) -> None:
     """``sample`` gives what ``evaluate`` computes afresh, bit for bit, first call or not;
     -0.0 and NaN keep their own sample; the memo stops growing at its bound."""
-    import controllers.trajectory as trajectory_module
+    import skidbench.controllers.trajectory as trajectory_module
 
     monkeypatch.setattr(trajectory_module, "SAMPLE_MEMO_SIZE", 300)
     tr = DesiredTrajectory(SPEC)

@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 from scipy import integrate
-
-from bench.plant.tyre import (
+from skidbench.bench.plant.tyre import (
     contact_length,
     dugoff,
     friction,

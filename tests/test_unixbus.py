@@ -14,10 +14,9 @@ import time
 import can
 import cantools.logreader
 import pytest
-
-from canbus.interfaces import available_interfaces
-from canbus.tracereader import read_trace
-from canbus.unixbus import UnixBus, channel_dir
+from skidbench.canbus.interfaces import available_interfaces
+from skidbench.canbus.tracereader import read_trace
+from skidbench.canbus.unixbus import UnixBus, channel_dir
 
 
 def _msg(fid: int, data: bytes = b"", **kw) -> can.Message:

@@ -13,6 +13,7 @@ the installed-wheel tests skip and say so.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import re
@@ -29,7 +30,7 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 LOCK = ROOT / "requirements" / "lock.txt"
-DISTRIBUTION_FILES = ("pyproject.toml", "README.md", "LICENSE")
+DISTRIBUTION_FILES = ("pyproject.toml", "setup.py", "README.md", "LICENSE")
 NOT_SHIPPED = ("__pycache__",)
 TINY = {"motion.L1": 0.02, "motion.L2": 0.02, "motion.R_t": 1.0, "motion.phi": 0.05,
         "motion.v_d": 0.2, "motion.a_max": 4.0, "motion.eps_max": 8.0}
@@ -40,17 +41,30 @@ NO_INDEX = ("NewConnectionError", "Network is unreachable", "Temporary failure i
 
 
 def source_roots() -> list[str]:
-    """The top-level packages pyproject's package discovery includes (``bench``, ...)."""
-    find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
-        "packages"]["find"]
-    roots = sorted({name.split(".")[0] for name in find["include"]})
-    assert roots and all((ROOT / r / "__init__.py").is_file() for r in roots)
+    """The source folders setup.py maps into the namespace (``skidbench``, ``bench``, ...)."""
+    tree = ast.parse((ROOT / "setup.py").read_text())
+    (folders,) = [ast.literal_eval(node.value) for node in ast.walk(tree)
+                  if isinstance(node, ast.Assign)
+                  and any(getattr(t, "id", "") == "SOURCE_FOLDERS" for t in node.targets)]
+    roots = ["skidbench", *folders]
+    assert all((ROOT / r / "__init__.py").is_file() for r in roots)
     return roots
 
 
+def wheel_path(root: str) -> str:
+    """Where a source folder's files lie in the wheel: skidbench/ itself, the others below it."""
+    return root if root == "skidbench" else f"skidbench/{root}"
+
+
+def module_name(root: str) -> str:
+    return wheel_path(root).replace("/", ".")
+
+
 def source_files(roots: list[str]) -> set[str]:
-    """Every file of the source roots a wheel must carry, as wheel paths (``dbc/granite.dbc``)."""
-    return {p.relative_to(ROOT).as_posix() for r in roots for p in (ROOT / r).rglob("*")
+    """Every file of the source roots a wheel must carry, as wheel paths
+    (``skidbench/dbc/granite.dbc``)."""
+    return {f"{wheel_path(r)}/{p.relative_to(ROOT / r).as_posix()}"
+            for r in roots for p in (ROOT / r).rglob("*")
             if p.is_file() and not any(part in NOT_SHIPPED for part in p.parts)}
 
 
@@ -116,8 +130,12 @@ def test_the_wheel_holds_every_module_and_data_file(wheel) -> None:
     missing = sorted(source_files(source_roots()) - names)
     assert missing == []
     # the packages (e.g. bench.faults, once forgotten), data files and typing markers
-    assert {"bench/faults/__init__.py", "dbc/granite.dbc", "firmware_model/eds/drive.eds",
-            "bench/scenarios/default.toml", "skidbench/__main__.py", "skidbench/py.typed"} <= names
+    assert {"skidbench/bench/faults/__init__.py", "skidbench/dbc/granite.dbc",
+            "skidbench/firmware_model/eds/drive.eds", "skidbench/bench/scenarios/default.toml",
+            "skidbench/__main__.py", "skidbench/py.typed"} <= names
+    # one top-level import name: nothing else at the wheel's root but its metadata
+    assert {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")} == {
+        "skidbench"}
     meta = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("/METADATA"))).decode()
     assert re.search(r"^License-Expression: MIT$", meta, flags=re.M)
     assert any(n.endswith("/licenses/LICENSE") for n in names)
@@ -126,14 +144,14 @@ def test_the_wheel_holds_every_module_and_data_file(wheel) -> None:
 def test_the_source_file_list_sees_a_new_file(tmp_path) -> None:
     """The completeness check compares against the tree itself: any new file counts."""
     files = source_files(source_roots())
-    assert "bench/cli.py" in files and "dbc/granite.dbc" in files
+    assert "skidbench/bench/cli.py" in files and "skidbench/dbc/granite.dbc" in files
     assert not any("__pycache__" in f for f in files)
 
 
 def test_every_installed_module_imports_from_the_venv(venv, elsewhere) -> None:
     script = (
         "import importlib, json, pkgutil, sys\n"
-        f"roots = {source_roots()!r}\n"
+        f"roots = {[module_name(r) for r in source_roots()]!r}\n"
         "files = {}\n"
         "for root in roots:\n"
         "    pkg = importlib.import_module(root)\n"
@@ -144,7 +162,7 @@ def test_every_installed_module_imports_from_the_venv(venv, elsewhere) -> None:
     done = run([str(venv / "bin" / "python"), "-c", script], elsewhere, clean_env(venv))
     assert done.returncode == 0, done.stderr[-3000:]
     found = json.loads(done.stdout)
-    assert "bench.faults.run" in found["files"] and "skidbench.__main__" in found["files"]
+    assert "skidbench.bench.faults.run" in found["files"] and "skidbench.__main__" in found["files"]
     outside = {m: f for m, f in found["files"].items()
                if not Path(f).resolve().is_relative_to(venv.resolve())}
     assert outside == {}
@@ -180,13 +198,13 @@ def test_the_readme_api_example_runs_from_the_installed_wheel(venv, elsewhere) -
     report's figures (about 10 s, tested in tests/test_plots_report.py) are left out: the
     report writer records what it was given."""
     script = (
-        "import json, skidbench, bench.report\n"
+        "import json, skidbench, skidbench.bench.report\n"
         "load = skidbench.load_scenario\n"
         f"TINY = {TINY!r}\n"
         "skidbench.load_scenario = lambda path=None, overrides=None: "
         "load(path, {**TINY, **dict(overrides or {})})\n"
         "reports = []\n"
-        "bench.report.write_report = lambda out, metrics, *a: reports.append([str(out), "
+        "skidbench.bench.report.write_report = lambda out, metrics, *a: reports.append([str(out), "
         "sorted(metrics)])\n"
         f"exec(compile({readme_example()!r}, 'README.md', 'exec'), {{}})\n"
         "print('reports', json.dumps(reports))\n")

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from bench.campaign.distributions import SYNTAX, TAIL
-from bench.campaign.plan import (
+from skidbench.bench.campaign.distributions import SYNTAX, TAIL
+from skidbench.bench.campaign.plan import (
     CONFIRM_RUNS,
     CONTROLLERS,
     MAX_RUNS,
@@ -22,8 +22,8 @@ from bench.campaign.plan import (
     parse_vary,
     parse_vary_items,
 )
-from bench.campaign.runner import DEFAULT_ESTIMATOR, ESTIMATORS, STATUS_FAILED
-from bench.campaign.section import parse_section
+from skidbench.bench.campaign.runner import DEFAULT_ESTIMATOR, ESTIMATORS, STATUS_FAILED
+from skidbench.bench.campaign.section import parse_section
 
 DEFAULT_SAMPLES = 100
 DEFAULT_SEED = 0
@@ -100,7 +100,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def build_campaign(args: argparse.Namespace) -> Campaign:
     """The campaign of the options and the scenario file's [montecarlo] section, checked."""
-    from bench.scenario import CAMPAIGN_SECTION, load_raw, resolve_scenario
+    from skidbench.bench.scenario import CAMPAIGN_SECTION, load_raw, resolve_scenario
 
     scenario_file = None if args.scenario is None else str(resolve_scenario(args.scenario))
     raw = load_raw(scenario_file)
@@ -126,7 +126,7 @@ def build_campaign(args: argparse.Namespace) -> Campaign:
 
 
 def _engine(args: argparse.Namespace):
-    from bench.campaign.engine import DaskEngine, SerialEngine
+    from skidbench.bench.campaign.engine import DaskEngine, SerialEngine
 
     if args.workers is not None and args.workers < 0:
         raise CampaignError(f"--workers must be >= 0, got {args.workers}")
@@ -154,10 +154,15 @@ def sigterm_as_interrupt():
 
 def cmd_montecarlo(args: argparse.Namespace, after_sample=None) -> int:
     """Run (or resume) a campaign; 0 when every run has a row, 1 if a run failed."""
-    from bench.campaign.engine import EngineError, SerialEngine
-    from bench.campaign.execute import check_output, open_output, run_campaign, stored_campaign
-    from bench.campaign.progress import Progress
-    from bench.outputs import out_dir
+    from skidbench.bench.campaign.engine import EngineError, SerialEngine
+    from skidbench.bench.campaign.execute import (
+        check_output,
+        open_output,
+        run_campaign,
+        stored_campaign,
+    )
+    from skidbench.bench.campaign.progress import Progress
+    from skidbench.bench.outputs import out_dir
 
     if args.resume and all(getattr(args, n) is None for n in DEFINING):
         out = out_dir(args.out)
@@ -197,9 +202,9 @@ def cmd_montecarlo(args: argparse.Namespace, after_sample=None) -> int:
 
 
 def _finish(out: Path, campaign: Campaign, outcome: Any, engine: str) -> int:
-    from bench.campaign.report import write_campaign_report
-    from bench.campaign.summary import summarize
-    from bench.outputs import write_json
+    from skidbench.bench.campaign.report import write_campaign_report
+    from skidbench.bench.campaign.summary import summarize
+    from skidbench.bench.outputs import write_json
 
     summary = summarize(campaign, outcome.rows)
     rate = outcome.new_runs / outcome.wall_s * 60 if outcome.wall_s > 0 else None

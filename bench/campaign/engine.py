@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterator, Mapping
 from itertools import islice
 from typing import Any
 
-from bench.campaign.runner import STATUS_FAILED, Row, SampleTask, run_task, task_rows
+from skidbench.bench.campaign.runner import STATUS_FAILED, Row, SampleTask, run_task, task_rows
 
 TaskFunction = Callable[[Mapping[str, Any], SampleTask], list[Row]]
 WORKER_WAIT_S = 60.0
@@ -78,8 +78,8 @@ def _worker_check() -> str:
     """Run on every worker: the project must import there (and be the same version)."""
     from importlib.metadata import version
 
-    import bench.campaign.runner
-    import bench.report  # noqa: F401  (imported by the first run otherwise)
+    import skidbench.bench.campaign.runner
+    import skidbench.bench.report  # noqa: F401  (imported by the first run otherwise)
 
     return version("skidbench")
 

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.campaign.plan import Campaign, CampaignError
-from bench.campaign.progress import Progress
-from bench.campaign.runner import Row, SampleTask
-from bench.campaign.store import SampleStore
-from bench.outputs import write_json
+from skidbench.bench.campaign.plan import Campaign, CampaignError
+from skidbench.bench.campaign.progress import Progress
+from skidbench.bench.campaign.runner import Row, SampleTask
+from skidbench.bench.campaign.store import SampleStore
+from skidbench.bench.outputs import write_json
 
 CAMPAIGN_JSON = "campaign.json"
 SAMPLES_CSV = "samples.csv"

@@ -10,12 +10,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from bench import plots  # sets the Agg backend
-from bench.campaign.plan import Campaign
-from bench.campaign.runner import STATUS_OK, Row
-from bench.metrics import INDEX_KEYS, INDEX_UNITS
-from bench.table import LABELS
+from skidbench.bench import plots  # sets the Agg backend
+from skidbench.bench.campaign.plan import Campaign
+from skidbench.bench.campaign.runner import STATUS_OK, Row
+from skidbench.bench.metrics import INDEX_KEYS, INDEX_UNITS
+from skidbench.bench.table import LABELS
 
 plt = plots.plt
 GRID = (3, 4)  # 11 indexes + a legend panel

@@ -22,9 +22,8 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-
-from bench.campaign.distributions import Distribution, parse_distribution, toml_value
-from bench.scenario import (
+from skidbench.bench.campaign.distributions import Distribution, parse_distribution, toml_value
+from skidbench.bench.scenario import (
     INTEGER_KEYS,
     PATCHES,
     PER_WHEEL,
@@ -33,7 +32,7 @@ from bench.scenario import (
     apply_overrides,
     from_dict,
 )
-from bench.terrain import PATCH_KEYS
+from skidbench.bench.terrain import PATCH_KEYS
 
 SAMPLING = ("lhs", "random")
 """Latin hypercube (default) or independent uniform draws."""

@@ -9,14 +9,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench import report as base
-from bench.campaign import figures
-from bench.campaign.plan import Campaign
-from bench.campaign.runner import STATUS_OK, Row
-from bench.campaign.summary import SENSITIVITY_KEYS
-from bench.metrics import INDEX_KEYS, INDEX_UNITS
-from bench.outputs import write_text
-from bench.table import LABELS
+from skidbench.bench import report as base
+from skidbench.bench.campaign import figures
+from skidbench.bench.campaign.plan import Campaign
+from skidbench.bench.campaign.runner import STATUS_OK, Row
+from skidbench.bench.campaign.summary import SENSITIVITY_KEYS
+from skidbench.bench.metrics import INDEX_KEYS, INDEX_UNITS
+from skidbench.bench.outputs import write_text
+from skidbench.bench.table import LABELS
 
 MAX_FAILURE_ROWS = 30
 

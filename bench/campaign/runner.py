@@ -16,10 +16,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from bench.metrics import INDEX_KEYS
-from bench.runs import DEFAULT_ESTIMATOR, ESTIMATORS, direct_run
-from bench.scenario import ScenarioError, apply_overrides, from_dict
-from controllers.trajectory import DesiredTrajectory, TrajectoryError
+from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.bench.runs import DEFAULT_ESTIMATOR, ESTIMATORS, direct_run
+from skidbench.bench.scenario import ScenarioError, apply_overrides, from_dict
+from skidbench.controllers.trajectory import DesiredTrajectory, TrajectoryError
 
 __all__ = ["DEFAULT_ESTIMATOR", "ESTIMATORS", "STATUSES", "TURN_SHARE", "Row", "SampleTask",
            "base_row", "classify", "noop_task", "run_sample", "run_task", "task_rows"]
@@ -61,7 +61,7 @@ def run_sample(raw: Mapping[str, Any], overrides: Sequence[str], controller: str
     ``skidbench run --direct --estimator ESTIMATOR --set ...`` does. Raises what the
     bench raises (ScenarioError, TrajectoryError, ...).
     """
-    from bench.report import phase_share  # matplotlib: only where samples run
+    from skidbench.bench.report import phase_share  # matplotlib: only where samples run
 
     sc = from_dict(apply_overrides(dict(raw), list(overrides)))
     res = direct_run(sc, controller, estimator)

@@ -15,7 +15,7 @@ sampling = "lhs"
 
 Keys of ``vary`` are scenario keys (quoted, or written as nested tables:
 ``[montecarlo.vary.robot] mass = "..."``), values the distributions of
-``bench.campaign.distributions``. Command-line options override these settings;
+``skidbench.bench.campaign.distributions``. Command-line options override these settings;
 ``--vary KEY=DIST`` replaces the file's distribution of KEY and adds to the others.
 """
 
@@ -24,8 +24,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from bench.campaign.plan import CampaignError
-from bench.scenario import CAMPAIGN_SECTION
+from skidbench.bench.campaign.plan import CampaignError
+from skidbench.bench.scenario import CAMPAIGN_SECTION
 
 SETTINGS = {"samples": int, "seed": int, "controllers": str, "estimator": str,
             "sampling": str}

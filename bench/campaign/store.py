@@ -22,9 +22,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.campaign.distributions import toml_value
-from bench.campaign.runner import TURN_SHARE, Row
-from bench.metrics import INDEX_KEYS
+from skidbench.bench.campaign.distributions import toml_value
+from skidbench.bench.campaign.runner import TURN_SHARE, Row
+from skidbench.bench.metrics import INDEX_KEYS
 
 FIXED = ("sample", "controller", "status", "seed")
 RESULTS = (*INDEX_KEYS, TURN_SHARE)

@@ -20,11 +20,10 @@ from typing import Any
 
 import numpy as np
 from scipy import stats
-
-from bench.campaign.plan import Campaign
-from bench.campaign.runner import STATUS_OK, STATUSES, TURN_SHARE, Row
-from bench.metrics import INDEX_KEYS, ranking
-from bench.report import paper_comparison
+from skidbench.bench.campaign.plan import Campaign
+from skidbench.bench.campaign.runner import STATUS_OK, STATUSES, TURN_SHARE, Row
+from skidbench.bench.metrics import INDEX_KEYS, ranking
+from skidbench.bench.report import paper_comparison
 
 PERCENTILES = (5, 50, 95)
 CONFIDENCE = 0.95

@@ -6,9 +6,9 @@ import argparse
 import sys
 import time
 
-from bench.campaign.cli import sigterm_as_interrupt as _sigterm_as_interrupt
-from bench.campaign.progress import Progress
-from bench.faults.matrix import (
+from skidbench.bench.campaign.cli import sigterm_as_interrupt as _sigterm_as_interrupt
+from skidbench.bench.campaign.progress import Progress
+from skidbench.bench.faults.matrix import (
     STANDARD_FAULTS,
     MatrixInterrupted,
     default_workers,
@@ -16,7 +16,7 @@ from bench.faults.matrix import (
     format_csv,
     run_matrix,
 )
-from bench.outputs import write_text
+from skidbench.bench.outputs import write_text
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,8 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def cmd_faults(args: argparse.Namespace) -> int:
     """Run the matrix; exit 1 when a requirement is not met (a crash, a fatal fault not
     stopped within 3 periods, e_p,max of B or D above twice the clean run at 10 % loss)."""
-    from bench.cli import UsageError, _out
-    from bench.faults.report import write_fault_report
+    from skidbench.bench.cli import UsageError, _out
+    from skidbench.bench.faults.report import write_fault_report
 
     letters = args.controllers.upper()
     if not letters or any(c not in "ABCD" for c in letters) or len(set(letters)) != len(letters):

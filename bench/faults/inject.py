@@ -1,8 +1,8 @@
 """Putting configured faults into a run: the fault layer on the buses, faults inside the robot.
 
-:class:`FaultRun` turns :class:`bench.faults.spec.FaultSpec` records into
+:class:`FaultRun` turns :class:`skidbench.bench.faults.spec.FaultSpec` records into
 
-- :class:`canbus.faults.FaultBus` wrappers around the controller's and the
+- :class:`skidbench.canbus.faults.FaultBus` wrappers around the controller's and the
   emulated robot's buses (frame faults; a node name targets the IDs the DBC
   lists for that node: what it sends, or what is addressed to it alone);
 - :class:`RobotFaultSet`, called by the emulated robot at every SYNC: encoder
@@ -28,13 +28,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
+from skidbench.bench.faults.spec import FaultSpec
+from skidbench.bench.scenario import Scenario
+from skidbench.bench.terrain import GroundPatch
+from skidbench.canbus.faults import FaultBus, FrameFault, channel_idle_check, check_capacity
+from skidbench.firmware_model.thermal import ThermalParams, WindingTemperature
 
-import dbc
-from bench.faults.spec import FaultSpec
-from bench.scenario import Scenario
-from bench.terrain import GroundPatch
-from canbus.faults import FaultBus, FrameFault, channel_idle_check, check_capacity
-from firmware_model.thermal import ThermalParams, WindingTemperature
+from skidbench import dbc
 
 DEVICE_NODES = {"drive1": "DRIVE1", "drive2": "DRIVE2", "drive3": "DRIVE3", "drive4": "DRIVE4",
                 "imu": "IMU", "gnss": "GNSS", "refpose": "REFPOSE"}
@@ -81,7 +81,7 @@ def _message_ids(codec: dbc.Codec, token: int | str) -> set[int]:
 
 def frame_target(spec: FaultSpec, codec: dbc.Codec) -> tuple[str, str, frozenset[int] | None]:
     """(side, direction, IDs) of a frame fault: side 'controller' or 'robot'; None: every ID."""
-    from bench.faults.spec import DEFAULT_NODE
+    from skidbench.bench.faults.spec import DEFAULT_NODE
 
     node, direction = DEFAULT_NODE.get(spec.kind, ("robot", "tx"))
     node = spec.node or node
@@ -274,7 +274,7 @@ class RobotFaultSet:
 
 def _patch(spec: FaultSpec) -> GroundPatch:
     """The ground patch a terrain_patch fault lays down (checked as [[ground.patches]] are)."""
-    from bench.scenario import _build_patches
+    from skidbench.bench.scenario import _build_patches
 
     table: dict[str, Any] = {k: spec.param(k) for k in ("x_min", "x_max", "y_min", "y_max")}
     for key in ("surface", "mu_s", "mu_k"):
@@ -288,8 +288,8 @@ def check_faults(specs: Sequence[FaultSpec], scenario: Scenario,
                  codec: dbc.Codec | None = None, bitrate: int | None = None) -> None:
     """Resolve every fault's target and parameters now (FaultError naming the fault);
     an injecting fault within what the wire carries at ``bitrate`` (default the DBC's)."""
-    from bench.faults.spec import FaultError
-    from bench.scenario import ScenarioError
+    from skidbench.bench.faults.spec import FaultError
+    from skidbench.bench.scenario import ScenarioError
 
     for i, spec in enumerate(specs):
         try:
@@ -300,8 +300,8 @@ def check_faults(specs: Sequence[FaultSpec], scenario: Scenario,
 
 def _planned_end(scenario: Scenario) -> float:
     """When the scenario's run ends (s): its manoeuvre and settle time, whole periods."""
-    from bench.simulate import run_steps
-    from controllers.trajectory import desired_trajectory
+    from skidbench.bench.simulate import run_steps
+    from skidbench.controllers.trajectory import desired_trajectory
 
     Ts = scenario.control.Ts
     try:
@@ -316,8 +316,9 @@ class FaultRun:
     def __init__(self, specs: Sequence[FaultSpec], scenario: Scenario,
                  codec: dbc.Codec | None = None, bitrate: int | None = None) -> None:
         """``bitrate``: the bus's (default the DBC's); ValueError for an injecting fault
-        that asks more frames than the wire carries (:func:`canbus.faults.check_capacity`)."""
-        from canbus.busload import database_bitrate
+        that asks more frames than the wire carries
+        (:func:`skidbench.canbus.faults.check_capacity`)."""
+        from skidbench.canbus.busload import database_bitrate
 
         self.specs = tuple(specs)
         self.codec = codec or dbc.default_codec()

@@ -14,7 +14,7 @@ and a trace of what the controller saw. Its outcome:
 ``detect_periods`` / ``stop_periods`` (runs that did not complete): SYNC periods
 from the fault's onset until the controller only commanded 0 V or disabled the
 drives (from the frames it put on the wire), and until every drive applied 0 V
-(from the drives); :meth:`bench.faults.inject.FaultRun.reaction`.
+(from the drives); :meth:`skidbench.bench.faults.inject.FaultRun.reaction`.
 ``trace_complete``: the trace file was finished (not left partial) and holds
 every frame the controller's port sent and received.
 """
@@ -33,7 +33,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.faults.spec import parse_option
+from skidbench.bench.faults.spec import parse_option
 
 MATRIX_MOTION = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
                  "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0",
@@ -89,12 +89,13 @@ def _trace_lines(path: Path) -> int:
 def run_cell(fault: str, letter: str, out: str | None) -> dict[str, Any]:
     """One fault against one controller; a row of faults.csv (never raises, but
     KeyboardInterrupt when a signal stopped the run)."""
-    from bench.estimator_choice import make_estimator
-    from bench.faults.run import run_with_faults
-    from bench.scenario import load_scenario
-    from canbus.trace import partial_path
+    from skidbench.bench.estimator_choice import make_estimator
+    from skidbench.bench.faults.run import run_with_faults
+    from skidbench.bench.scenario import load_scenario
+    from skidbench.canbus.trace import partial_path
 
-    logging.getLogger("canbus.port").setLevel(logging.ERROR)  # short frames: counted per run
+    # short frames: counted per run
+    logging.getLogger("skidbench.canbus.port").setLevel(logging.ERROR)
     text = dict(STANDARD_FAULTS).get(fault)
     row: dict[str, Any] = {"fault": fault, "controller": letter, "outcome": "crashed",
                            "detect_periods": None, "stop_periods": None, "e_p_max": math.nan,

@@ -11,9 +11,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.faults.matrix import CLEAN, FATAL, check_rows, format_csv
-from bench.outputs import write_text
-from bench.report import data_uri, html_head, html_table, md_table
+from skidbench.bench.faults.matrix import CLEAN, FATAL, check_rows, format_csv
+from skidbench.bench.outputs import write_text
+from skidbench.bench.report import data_uri, html_head, html_table, md_table
 
 OUTCOME_COLOURS = {"completed": "#4c9f70", "safe_stop": "#e0a030", "crashed": "#c0392b"}
 HEADER = ("fault", "controller", "outcome", "detect", "stop", "e_p,max (m)", "x clean", "E (J)",

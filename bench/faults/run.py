@@ -5,25 +5,25 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from bench.faults.spec import FaultSpec
+from skidbench.bench.faults.spec import FaultSpec
 
 __all__ = ["run_with_faults"]
 
 
 def run_with_faults(scenario: Any, letter: str, specs: Sequence[FaultSpec] | None = None,
                     **kwargs: Any) -> tuple[Any, Any]:
-    """``bench.can_run.run_on_bus`` with the scenario's faults and ``specs`` put in.
+    """``skidbench.bench.can_run.run_on_bus`` with the scenario's faults and ``specs`` put in.
 
     Without any fault this is ``run_on_bus`` itself (no wrapper on the hot path, nothing
     of the fault layer imported). metrics.json's ``faults`` lists what was injected, when,
     and how many frames. Returns the BusRun and the FaultRun (None without faults).
     """
-    from bench.can_run import run_on_bus
+    from skidbench.bench.can_run import run_on_bus
 
     specs = (*scenario.faults, *(specs or ()))
     if not specs:
         return run_on_bus(scenario, letter, **kwargs), None
-    from bench.faults.inject import FaultRun, scenario_with_faults
+    from skidbench.bench.faults.inject import FaultRun, scenario_with_faults
 
     scenario = scenario_with_faults(scenario, specs)
     settings = kwargs.get("interface")

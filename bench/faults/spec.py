@@ -15,7 +15,7 @@ from typing import Any
 
 FRAME_KINDS = ("loss", "delay", "duplicate", "reorder", "corrupt", "babble", "random_frames",
                "silent", "bus_off")
-"""canbus.faults.FRAME_KINDS (written out: a scenario loads without python-can; a test
+"""skidbench.canbus.faults.FRAME_KINDS (written out: a scenario loads without python-can; a test
 holds the two equal)."""
 
 

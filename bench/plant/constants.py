@@ -4,7 +4,7 @@
 same numbers as one float64 array, the form the compiled kernel reads (indices
 ``P_*`` below; per-wheel values are four consecutive entries from ``P_*``),
 followed by the ground patches (their count at ``P_NPATCH``, then
-:func:`bench.terrain.pack_patches`'s layout).
+:func:`skidbench.bench.terrain.pack_patches`'s layout).
 """
 
 from __future__ import annotations
@@ -13,9 +13,8 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-
-from bench.scenario import Scenario
-from bench.terrain import GroundPatch, pack_patches
+from skidbench.bench.scenario import Scenario
+from skidbench.bench.terrain import GroundPatch, pack_patches
 
 G = 9.81
 """Gravitational acceleration (m/s^2)."""

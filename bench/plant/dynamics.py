@@ -10,12 +10,12 @@ The normal forces ``Fz`` and patch radii ``rho`` are inputs: docs/MODEL.md break
 algebraic loop between load transfer and tyre forces with the previous value of
 the CoM acceleration, so the integrator supplies them. The ground properties of
 each wheel (friction, rolling resistance, tyre stiffnesses, friction reduction)
-are those at its contact point (:mod:`bench.plant.patches`) when the scenario
+are those at its contact point (:mod:`skidbench.bench.plant.patches`) when the scenario
 has ground patches, else the ground section's.
 
 :func:`rhs_into` is the compiled form (arrays in, arrays out, the per-wheel
 contact quantities in a ``(N_CONTACT, 4)`` array, rows ``CT_*``); it calls the
-tyre functions of :mod:`bench.plant.tyre` and the drive's :func:`limit_voltage`.
+tyre functions of :mod:`skidbench.bench.plant.tyre` and the drive's :func:`limit_voltage`.
 :func:`rhs` wraps it for Python callers (tests, the reference integrator).
 """
 
@@ -25,8 +25,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-
-from bench.plant.constants import (
+from skidbench.bench.plant.constants import (
     P_CALPHA,
     P_CS,
     P_DX,
@@ -58,9 +57,9 @@ from bench.plant.constants import (
     P_YC,
     PlantConstants,
 )
-from bench.plant.jit import kernel
-from bench.plant.patches import MIN_WIDTH, ground_at
-from bench.plant.tyre import (
+from skidbench.bench.plant.jit import kernel
+from skidbench.bench.plant.patches import MIN_WIDTH, ground_at
+from skidbench.bench.plant.tyre import (
     contact_length,
     dugoff,
     friction,

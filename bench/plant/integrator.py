@@ -19,8 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from bench.plant.constants import (
+from skidbench.bench.plant.constants import (
     P_DX,
     P_DY,
     P_ETA,
@@ -36,7 +35,7 @@ from bench.plant.constants import (
     P_UMAX,
     PlantConstants,
 )
-from bench.plant.dynamics import (
+from skidbench.bench.plant.dynamics import (
     CT_CX,
     CT_CY,
     CT_FR,
@@ -53,8 +52,8 @@ from bench.plant.dynamics import (
     rolling_slope_at,
     spin_torque_slope_at,
 )
-from bench.plant.jit import kernel
-from bench.plant.loads import loads_into
+from skidbench.bench.plant.jit import kernel
+from skidbench.bench.plant.loads import loads_into
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 

@@ -8,8 +8,7 @@ the packed constants of :class:`PlantConstants`); ``normal_forces`` and
 from __future__ import annotations
 
 import numpy as np
-
-from bench.plant.constants import (
+from skidbench.bench.plant.constants import (
     P_B,
     P_H,
     P_KZ,
@@ -24,8 +23,8 @@ from bench.plant.constants import (
     G,
     PlantConstants,
 )
-from bench.plant.jit import kernel
-from bench.plant.tyre import contact_length, mean_patch_radius
+from skidbench.bench.plant.jit import kernel
+from skidbench.bench.plant.tyre import contact_length, mean_patch_radius
 
 
 @kernel

@@ -12,9 +12,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from bench.plant.constants import P_ETA, P_KM, P_M, P_N, P_XC, P_YC
-from bench.plant.dynamics import (
+from skidbench.bench.plant.constants import P_ETA, P_KM, P_M, P_N, P_XC, P_YC
+from skidbench.bench.plant.dynamics import (
     CT_FX,
     CT_FY,
     CT_LAM,
@@ -35,8 +34,8 @@ from bench.plant.dynamics import (
     Y,
     rhs_into,
 )
-from bench.plant.jit import kernel
-from bench.plant.loads import loads_into
+from skidbench.bench.plant.jit import kernel
+from skidbench.bench.plant.loads import loads_into
 
 
 def _wheels(prefix: str) -> list[str]:

@@ -1,7 +1,7 @@
 """Ground properties at a wheel's contact point: the scenario's patches, blended (compiled).
 
 The patches follow the plant constants in the packed parameter vector
-(:func:`bench.terrain.pack_patches`): at ``P[P_NPATCH]`` their count, then per
+(:func:`skidbench.bench.terrain.pack_patches`): at ``P[P_NPATCH]`` their count, then per
 patch its vertex count, the six properties (NaN: the value underneath), its
 bounding box and its vertices.
 
@@ -22,9 +22,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from bench.plant.constants import P_NPATCH
-from bench.plant.jit import kernel
+from skidbench.bench.plant.constants import P_NPATCH
+from skidbench.bench.plant.jit import kernel
 
 N_PROPERTIES = 6
 HEADER = 1 + N_PROPERTIES + 4

@@ -1,8 +1,8 @@
 """The emulated robot's physics as one stateful object: voltages in, motion out.
 
-The physics runs in the compiled kernel (:mod:`bench.plant.jit`): ``step`` is one
-call of :func:`bench.plant.integrator.advance`, ``observe`` one of
-:func:`bench.plant.observe.observe_into`. This object holds the state and the
+The physics runs in the compiled kernel (:mod:`skidbench.bench.plant.jit`): ``step`` is one
+call of :func:`skidbench.bench.plant.integrator.advance`, ``observe`` one of
+:func:`skidbench.bench.plant.observe.observe_into`. This object holds the state and the
 few Python-side decisions (sub-step count, time).
 """
 
@@ -13,10 +13,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from bench.plant import jit
-from bench.plant.constants import N_PARAM, P_NPATCH, P_UMAX, PlantConstants
-from bench.plant.dynamics import (
+from skidbench.bench.plant import jit
+from skidbench.bench.plant.constants import N_PARAM, P_NPATCH, P_UMAX, PlantConstants
+from skidbench.bench.plant.dynamics import (
     E_ABS0,
     E_IN0,
     I0,
@@ -31,9 +30,9 @@ from bench.plant.dynamics import (
     VCY,
     W0,
 )
-from bench.plant.integrator import advance, substep
-from bench.plant.loads import loads_into
-from bench.plant.observe import (
+from skidbench.bench.plant.integrator import advance, substep
+from skidbench.bench.plant.loads import loads_into
+from skidbench.bench.plant.observe import (
     N_OBSERVATION,
     O_ALPHA,
     O_AX,
@@ -60,7 +59,7 @@ from bench.plant.observe import (
     O_Y,
     observe_into,
 )
-from bench.scenario import Scenario
+from skidbench.bench.scenario import Scenario
 
 SUBSTEP_TOLERANCE = 1e-9
 """Relative slack when counting sub-steps: a period of exactly Ts keeps ``substeps``."""
@@ -96,7 +95,7 @@ class PlantSnapshot:
 
     @classmethod
     def from_observation(cls, o: Sequence[float]) -> PlantSnapshot:
-        """The snapshot of an observation vector (a list; :mod:`bench.plant.observe`)."""
+        """The snapshot of an observation vector (a list; :mod:`skidbench.bench.plant.observe`)."""
         v = tuple(o)  # its slices are the per-wheel tuples; fields in declaration order
         return cls(
             v[O_T], v[O_X], v[O_Y], v[O_PSI], v[O_VX], v[O_VY], v[O_OMEGA],
@@ -127,7 +126,7 @@ class Plant:
     ``step(u, dt)`` holds the commanded voltages for ``dt`` (zero-order hold, as a
     drive applies a PDO value) and integrates with ROS2 sub-steps: ``substeps``
     per control period, more for a longer ``dt`` (:func:`substep_count`).
-    ``y`` is the state (float64 array, indices in :mod:`bench.plant.dynamics`).
+    ``y`` is the state (float64 array, indices in :mod:`skidbench.bench.plant.dynamics`).
     A subclass may replace ``_loads`` (e.g. a robot on a stand); the sub-steps
     then take the loads from it.
     """
@@ -221,7 +220,8 @@ class Plant:
         self.t += dt
 
     def observe(self, out: np.ndarray | None = None) -> np.ndarray:
-        """The observation vector now (:data:`bench.plant.observe.OBSERVATION`), into ``out``.
+        """The observation vector now (:data:`skidbench.bench.plant.observe.OBSERVATION`), into
+        ``out``.
 
         One RHS evaluation at the present state with the held voltages; the loads
         from the last CoM acceleration, as the step uses them.
@@ -273,7 +273,7 @@ class Plant:
 
 def _compiled_functions():
     """The kernel's entry points (for the compile report)."""
-    from bench.plant import dynamics, integrator, loads, observe, patches, tyre
+    from skidbench.bench.plant import dynamics, integrator, loads, observe, patches, tyre
 
     for mod in (tyre, patches, loads, dynamics, integrator, observe):
         for value in vars(mod).values():
@@ -287,7 +287,7 @@ _COMPILED = False
 def ensure_compiled() -> None:
     """Compile (or load from the cache) every kernel entry point once per process.
 
-    A cold cache takes several seconds; :func:`bench.plant.jit.compile_notice`
+    A cold cache takes several seconds; :func:`skidbench.bench.plant.jit.compile_notice`
     says so on stderr instead of stalling silently.
     """
     global _COMPILED

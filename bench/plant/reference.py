@@ -1,6 +1,6 @@
 """Reference plant: the same equations integrated by scipy's Radau at tight tolerances.
 
-It differs from :class:`bench.plant.plant.Plant` only where the fast plant makes a
+It differs from :class:`skidbench.bench.plant.plant.Plant` only where the fast plant makes a
 numerical choice: the load-transfer loop is solved exactly at every evaluation
 (fixed point, instead of the previous step's acceleration) and the current
 limit follows the wheel speed continuously. It exists to measure the fast
@@ -13,13 +13,12 @@ from collections.abc import Sequence
 
 import numpy as np
 from scipy.integrate import solve_ivp
-
-from bench.plant.constants import P_M, P_UMAX
-from bench.plant.dynamics import N_CONTACT, N_STATE, rhs_into
-from bench.plant.jit import kernel
-from bench.plant.loads import loads_into
-from bench.plant.plant import Plant
-from bench.scenario import Scenario
+from skidbench.bench.plant.constants import P_M, P_UMAX
+from skidbench.bench.plant.dynamics import N_CONTACT, N_STATE, rhs_into
+from skidbench.bench.plant.jit import kernel
+from skidbench.bench.plant.loads import loads_into
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.scenario import Scenario
 
 
 @kernel

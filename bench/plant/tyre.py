@@ -1,6 +1,6 @@
 """Wheel-ground contact: slip, Dugoff combined-slip forces, spin torque, rolling resistance.
 
-Pure scalar functions, compiled (:func:`bench.plant.jit.kernel`): these are the
+Pure scalar functions, compiled (:func:`skidbench.bench.plant.jit.kernel`): these are the
 functions the plant's right-hand side calls for each wheel, and they can be
 called from Python as they are (tests, calibration).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from bench.plant.jit import kernel
+from skidbench.bench.plant.jit import kernel
 
 
 class TyreForces(NamedTuple):

@@ -41,10 +41,10 @@ def _numbers(prefix: str, value: Any, out: dict[str, float]) -> None:
 
 def compute() -> dict[str, dict[str, dict[str, float]]]:
     """A fresh run of every controller: {controller: {"state": ..., "metrics": ...}}."""
-    from bench.plant.plant import Plant
-    from bench.scenario import load_scenario
-    from bench.simulate import run_direct
-    from controllers.estimator import IdealEstimator
+    from skidbench.bench.plant.plant import Plant
+    from skidbench.bench.scenario import load_scenario
+    from skidbench.bench.simulate import run_direct
+    from skidbench.controllers.estimator import IdealEstimator
 
     sc = load_scenario()
     out: dict[str, dict[str, dict[str, float]]] = {}
