@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from controllers.config import DriveModel
-from controllers.pid import clip
+from skidbench.controllers.config import DriveModel
+from skidbench.controllers.pid import clip
 
 GEAR_BAND = 0.5
 """Power band (W) over which the model's gear efficiency switches between its motoring and

@@ -26,8 +26,8 @@ from bench.scenario import (
     load_scenario,
     shipped_scenarios,
 )
-from bench.terrain import SURFACES, pack_patches, scenario_outlines
-from controllers.trajectory import DesiredTrajectory
+from skidbench.bench.terrain import SURFACES, pack_patches, scenario_outlines
+from skidbench.controllers.trajectory import DesiredTrajectory
 
 ICE = SURFACES["ice"]
 RIGHT_ON_ICE = {"x_min": 0.5, "x_max": 3.0, "y_min": -1.0, "y_max": 0.0, "surface": "ice"}
@@ -42,7 +42,7 @@ def scenario_with(*patches: dict) -> object:
 
 def packed(*patches: dict) -> np.ndarray:
     """The kernel's parameter vector of a scenario with these patches."""
-    from bench.plant.constants import PlantConstants
+    from skidbench.bench.plant.constants import PlantConstants
 
     return PlantConstants.from_scenario(scenario_with(*patches)).packed
 
@@ -161,7 +161,7 @@ def test_pack_layout_matches_the_kernel() -> None:
 
 # ----------------------------------------------------------------- physics
 def test_each_wheel_takes_the_ground_at_its_own_contact_point() -> None:
-    from bench.plant.constants import PlantConstants
+    from skidbench.bench.plant.constants import PlantConstants
 
     sc = scenario_with({**RIGHT_ON_ICE, "x_min": -1.0})  # the right wheels of a robot at rest
     p = PlantConstants.from_scenario(sc)

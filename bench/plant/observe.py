@@ -36,8 +36,8 @@ from bench.plant.dynamics import (
     Y,
     rhs_into,
 )
-from bench.plant.jit import kernel
-from bench.plant.loads import loads_into
+from skidbench.bench.plant.jit import kernel
+from skidbench.bench.plant.loads import loads_into
 
 
 def _wheels(prefix: str) -> list[str]:
