@@ -539,7 +539,7 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
 
 def default_raw() -> dict[str, Any]:
     """The shipped default scenario as a nested dict."""
-    text = resources.files("bench").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
+    text = resources.files("skidbench.bench").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
     return tomllib.loads(text)
 
 
@@ -630,7 +630,7 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] | None = 
 
 def shipped_scenarios() -> list[str]:
     """The names of the scenario files shipped with skidbench (bench/scenarios)."""
-    return sorted(f.name for f in resources.files("bench").joinpath("scenarios").iterdir()
+    return sorted(f.name for f in resources.files("skidbench.bench").joinpath("scenarios").iterdir()
                   if f.name.endswith(".toml"))
 
 
@@ -642,7 +642,7 @@ def resolve_scenario(path: str | Path) -> Path:
         return p
     for name in (p.name, f"{p.name}.toml"):
         if name in shipped_scenarios():
-            return Path(str(resources.files("bench").joinpath("scenarios", name)))
+            return Path(str(resources.files("skidbench.bench").joinpath("scenarios", name)))
     return p
 
 

@@ -19,12 +19,11 @@ import math
 import time
 
 import numpy as np
-
-from bench.metrics import INDEX_KEYS, relative_difference
-from bench.plant.plant import Plant
-from bench.plant.reference import ReferencePlant
-from bench.scenario import load_scenario
-from bench.simulate import run_direct
+from skidbench.bench.metrics import INDEX_KEYS, relative_difference
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.plant.reference import ReferencePlant
+from skidbench.bench.scenario import load_scenario
+from skidbench.bench.simulate import run_direct
 
 
 def main() -> int:

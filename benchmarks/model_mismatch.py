@@ -30,10 +30,10 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from bench.estimator_choice import make_estimator
-from bench.scenario import ScenarioError, load_scenario
-from bench.sensors import make_sensors
-from bench.simulate import run_direct
+from skidbench.bench.estimator_choice import make_estimator
+from skidbench.bench.scenario import ScenarioError, load_scenario
+from skidbench.bench.sensors import make_sensors
+from skidbench.bench.simulate import run_direct
 
 CONTROLLERS = "ABCD"
 PARAMS = ("R_a", "L_a", "k_m", "k_e", "n", "eta", "U_max", "I_max", "wheel_radius", "track")

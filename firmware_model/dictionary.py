@@ -56,7 +56,7 @@ from skidbench import dbc
 __all__ = ["DRIVE_EDS", "SDO_TIMEOUT", "SENSOR_EDS", "DeviceDictionary", "SdoAbortedError",
            "load_dictionary"]
 
-EDS_DIR: Path = Path(str(resources.files("firmware_model").joinpath("eds")))
+EDS_DIR: Path = Path(str(resources.files("skidbench.firmware_model").joinpath("eds")))
 DRIVE_EDS: Path = EDS_DIR / "drive.eds"
 """Object dictionary of the emulated wheel drives (nodes 1-4)."""
 SENSOR_EDS: Path = EDS_DIR / "sensor.eds"

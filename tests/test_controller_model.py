@@ -11,9 +11,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-
-from bench.campaign.plan import Campaign, parse_vary
-from bench.scenario import (
+from skidbench.bench.campaign.plan import Campaign, parse_vary
+from skidbench.bench.scenario import (
     BELIEF_SOURCES,
     ScenarioError,
     apply_overrides,
@@ -21,7 +20,7 @@ from bench.scenario import (
     load_raw,
     load_scenario,
 )
-from bench.simulate import run_direct
+from skidbench.bench.simulate import run_direct
 
 QUICK = ["motion.L1=0.6", "motion.L2=0.6", "motion.R_t=1.0", "motion.phi=0.8",
          "motion.settle_time=0.2"]
@@ -100,7 +99,7 @@ def test_a_wrong_geometry_belief_changes_every_controller() -> None:
 
 def test_the_plant_ignores_the_belief() -> None:
     """A belief change never reaches the plant: open-loop physics identical."""
-    from bench.plant.plant import Plant
+    from skidbench.bench.plant.plant import Plant
 
     truth = load_scenario()
     wrong = dataclasses.replace(truth, controller_model=dataclasses.replace(
@@ -113,10 +112,11 @@ def test_the_plant_ignores_the_belief() -> None:
 
 
 def test_the_bus_controller_node_gets_the_belief() -> None:
-    import dbc
-    from bench.can_run import make_controller
-    from canbus.interfaces import open_bus
-    from canbus.port import CanPort
+    from skidbench.bench.can_run import make_controller
+    from skidbench.canbus.interfaces import open_bus
+    from skidbench.canbus.port import CanPort
+
+    from skidbench import dbc
 
     sc = load_scenario(overrides=["controller_model.k_e=0.025", "controller_model.n=70",
                                   "controller_model.track=0.52"])

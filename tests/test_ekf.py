@@ -175,7 +175,9 @@ def test_controllers_import_no_bench_or_firmware() -> None:
     tree = ast.parse((ROOT / "controllers" / "ekf.py").read_text())
     mods = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     mods |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-    assert not any(m.split(".")[0] in ("bench", "firmware_model") for m in mods)
+    assert not any(m.split(".")[:2] in (["skidbench", "bench"], ["skidbench", "firmware_model"])
+               or m.split(".")[0] in ("bench", "firmware_model") for m in mods)
+    assert any(m.startswith("skidbench.") for m in mods)  # the check sees its imports
 
 
 # ----------------------------------------------------------------------------- consistency

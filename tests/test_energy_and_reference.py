@@ -101,8 +101,7 @@ def test_gear_torque_is_directional_and_never_creates_energy() -> None:
     """eta n k_m i motoring, n k_m i/eta back-driven; loss >= 0 on a grid through zero;
     the Jacobian's slopes are the derivatives."""
     import numpy as np
-
-    from bench.plant.dynamics import GEAR_BAND, gear_torque
+    from skidbench.bench.plant.dynamics import GEAR_BAND, gear_torque
 
     eta, nk = 0.75, 81.4 * 0.0302
     assert gear_torque(eta, nk, 5.0, 3.0)[0] == pytest.approx(eta * nk * 5.0, rel=1e-12)
@@ -134,7 +133,7 @@ def _brake_voltage(k: int) -> float:
 
 def _brake(plant: Plant) -> list[float]:
     """The braking manoeuvre; the gear-loss quadrature's increment of every period."""
-    from bench.plant.dynamics import Q_GEAR
+    from skidbench.bench.plant.dynamics import Q_GEAR
 
     steps, q = [], float(plant.y[Q_GEAR])
     for k in range(BRAKE_PERIODS):
@@ -145,7 +144,7 @@ def _brake(plant: Plant) -> list[float]:
 
 
 def test_gear_loss_is_never_negative_while_braking(scenario) -> None:
-    from bench.plant.observe import O_I, O_M, O_W
+    from skidbench.bench.plant.observe import O_I, O_M, O_W
 
     plant = Plant(scenario)
     back_driven = 0
@@ -197,7 +196,7 @@ def test_fast_integrator_matches_radau_while_braking(scenario, substeps: int,
     """
     import dataclasses
 
-    from bench.plant.dynamics import Q_GEAR
+    from skidbench.bench.plant.dynamics import Q_GEAR
 
     scenario = dataclasses.replace(scenario, sim=dataclasses.replace(scenario.sim,
                                                                      substeps=substeps))

@@ -465,7 +465,7 @@ def test_sweeps_and_campaigns_refuse_scenario_faults(tmp_path) -> None:
     from skidbench.bench import sweep
     from skidbench.bench.scenario import DEFAULT_SCENARIO
 
-    text = resources.files("bench").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
+    text = resources.files("skidbench.bench").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
     path = tmp_path / "faulty.toml"
     path.write_text(text + '\n[[faults]]\nkind = "loss"\nrate = 0.1\n')
     assert load_scenario(path).faults[0].param("rate") == 0.1

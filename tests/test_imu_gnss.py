@@ -259,7 +259,8 @@ def test_firmware_model_imports_neither_bench_nor_controllers() -> None:
         tree = ast.parse((ROOT / "firmware_model" / name).read_text())
         mods = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
         mods |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-        assert not any(m.split(".")[0] in ("bench", "controllers") for m in mods), name
+        assert not any(m.split(".")[:2] in (["skidbench", "bench"], ["skidbench", "controllers"])
+                       or m.split(".")[0] in ("bench", "controllers") for m in mods), name
 
 
 def test_units_helpers() -> None:

@@ -17,9 +17,8 @@ import math
 import numpy as np
 import pytest
 from scipy.optimize import fsolve
-
-from bench.plant.plant import Plant
-from bench.scenario import Scenario, load_scenario
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.scenario import Scenario, load_scenario
 
 CASES = [(U, x_C) for U in (6.0, 12.0, 24.0) for x_C in (-0.03, 0.0, 0.03)]
 DURATION = 5.0

@@ -13,14 +13,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("bench", "controllers", "firmware_model", "dbc")
+PACKAGES = ("bench", "canbus", "controllers", "firmware_model", "dbc")
+"""Source folders copied as an installed wheel lays them out: skidbench/<folder>."""
 
 PLANT_RUN = """
 import os, sys
 from pathlib import Path
 import skidbench.bench.plant.plant as plant_mod
 assert Path(plant_mod.__file__).is_relative_to(Path(sys.argv[1])), plant_mod.__file__
-probe = Path(sys.argv[1]) / "bench" / "plant" / "probe"
+probe = Path(sys.argv[1]) / "skidbench" / "bench" / "plant" / "probe"
 try:
     probe.write_text("x")
 except OSError:
@@ -39,9 +40,10 @@ print(CACHE_DIR, cache_misses(_compiled_functions()), hits, p.snapshot().vx)
 
 def _read_only_copy(tmp: Path) -> Path:
     dst = tmp / "site"
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    shutil.copytree(ROOT / "skidbench", dst / "skidbench", ignore=ignore)
     for name in PACKAGES:
-        shutil.copytree(ROOT / name, dst / name,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        shutil.copytree(ROOT / name, dst / "skidbench" / name, ignore=ignore)
     for path in [dst, *dst.rglob("*")]:
         mode = path.stat().st_mode & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH)
         path.chmod(mode | stat.S_IRUSR | stat.S_IRGRP | stat.S_IROTH
@@ -120,8 +122,8 @@ def test_no_writable_cache_still_runs(site, tmp_path) -> None:
     cache = tmp_path / "nocache"
     cache.mkdir()
     cache.chmod(0o555)
-    code = ("import sys; from bench.plant.jit import CACHE_WRITABLE; "
-            "from bench.plant.tyre import friction; "
+    code = ("import sys; from skidbench.bench.plant.jit import CACHE_WRITABLE; "
+            "from skidbench.bench.plant.tyre import friction; "
             "print(CACHE_WRITABLE, friction(0.9, 0.7, 0.2, 0.5))")
     res = _run(code, site, cache)
     assert res.returncode == 0, res.stderr

@@ -145,7 +145,7 @@ def test_structured_solve_equals_dense_solve(scenario) -> None:
     _, c = rhs(p, y, [6.0, 14.0, 5.0, 15.0], Fz, rho)
     g = GAMMA * 0.001
     A = np.zeros((N_DYN, N_DYN))
-    from bench.plant.dynamics import rolling_slope, spin_torque_slope
+    from skidbench.bench.plant.dynamics import rolling_slope, spin_torque_slope
 
     for j in range(4):
         cx, cy, dx, dy = c.cx[j], c.cy[j], p.dx[j], p.dy[j]

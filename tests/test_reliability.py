@@ -433,8 +433,8 @@ def test_a_pool_worker_dies_quietly_on_sigterm_whatever_handler_it_forked_with()
     stop_pool terminates prints no traceback (it did, under load, in the SIGINT case)."""
     script = (
         "import signal, sys\n"
-        "from bench.campaign.cli import sigterm_as_interrupt\n"
-        "from bench.faults.matrix import _worker_signals\n"
+        "from skidbench.bench.campaign.cli import sigterm_as_interrupt\n"
+        "from skidbench.bench.faults.matrix import _worker_signals\n"
         "with sigterm_as_interrupt():\n"
         "    _worker_signals()\n"
         "    print(signal.getsignal(signal.SIGTERM) is signal.SIG_DFL,\n"

@@ -12,12 +12,18 @@ import math
 
 import numpy as np
 import pytest
-
-from bench.plant.dynamics import CT_MUK, CT_SX, CT_SY, N_CONTACT, rhs, spin_torque_slope_at
-from bench.plant.plant import Plant
-from bench.plant.reference import ReferencePlant
-from bench.plant.tyre import spin_share, spin_torque, spin_torque_shared
-from bench.scenario import ScenarioError, load_scenario
+from skidbench.bench.plant.dynamics import (
+    CT_MUK,
+    CT_SX,
+    CT_SY,
+    N_CONTACT,
+    rhs,
+    spin_torque_slope_at,
+)
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.plant.reference import ReferencePlant
+from skidbench.bench.plant.tyre import spin_share, spin_torque, spin_torque_shared
+from skidbench.bench.scenario import ScenarioError, load_scenario
 
 
 def test_the_share_is_one_for_a_pure_spin_and_falls_with_translational_sliding() -> None:
@@ -81,7 +87,7 @@ def test_the_shared_model_takes_less_spin_friction_and_the_ledger_closes() -> No
     assert 0.0 < ls["spin_friction"] < 0.5 * lp["spin_friction"]  # the patches slide
     assert shared.snapshot().Omega > paper.snapshot().Omega  # less yaw resistance
     # the torque the kernel applies is the shared form at the wheel's sliding speed
-    from bench.plant.loads import patch_radii
+    from skidbench.bench.plant.loads import patch_radii
 
     s = shared.snapshot()
     Fz = list(s.Fz)

@@ -9,16 +9,15 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-
-from bench import plots
-from bench.campaign.plan import Campaign, CampaignError, parse_key, parse_vary
-from bench.plant.constants import P_NPATCH
-from bench.plant.dynamics import N_STATE, VCX, W0, X, Y, rhs
-from bench.plant.loads import normal_forces, patch_radii
-from bench.plant.patches import ground_at, patch_weight, signed_distance, smooth_step
-from bench.plant.plant import Plant
-from bench.plant.reference import ReferencePlant
-from bench.scenario import (
+from skidbench.bench import plots
+from skidbench.bench.campaign.plan import Campaign, CampaignError, parse_key, parse_vary
+from skidbench.bench.plant.constants import P_NPATCH
+from skidbench.bench.plant.dynamics import N_STATE, VCX, W0, X, Y, rhs
+from skidbench.bench.plant.loads import normal_forces, patch_radii
+from skidbench.bench.plant.patches import ground_at, patch_weight, signed_distance, smooth_step
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.plant.reference import ReferencePlant
+from skidbench.bench.scenario import (
     ScenarioError,
     apply_overrides,
     from_dict,

@@ -8,12 +8,22 @@ import math
 from pathlib import Path
 
 import pytest
-
-from controllers.config import ControlConfig, DriveModel, Gains, Geometry
-from controllers.drive_model import GEAR_BAND, InverseDriveModel, gear_efficiency, static_gain
-from controllers.estimator import PlatformEstimate
-from controllers.kinematics import inverse_kinematics
-from controllers.wheel_law import VARIANTS, ControlOutput, Variant, WheelController, variant
+from skidbench.controllers.config import ControlConfig, DriveModel, Gains, Geometry
+from skidbench.controllers.drive_model import (
+    GEAR_BAND,
+    InverseDriveModel,
+    gear_efficiency,
+    static_gain,
+)
+from skidbench.controllers.estimator import PlatformEstimate
+from skidbench.controllers.kinematics import inverse_kinematics
+from skidbench.controllers.wheel_law import (
+    VARIANTS,
+    ControlOutput,
+    Variant,
+    WheelController,
+    variant,
+)
 
 GEO = Geometry(L=0.45, W=0.50, r=0.125)
 DRIVE = DriveModel(

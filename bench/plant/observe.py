@@ -12,9 +12,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from bench.plant.constants import P_M, P_XC, P_YC
-from bench.plant.dynamics import (
+from skidbench.bench.plant.constants import P_M, P_XC, P_YC
+from skidbench.bench.plant.dynamics import (
     CT_FX,
     CT_FY,
     CT_LAM,
