@@ -35,15 +35,17 @@ from skidbench.canbus.interfaces import (
 )
 from skidbench.canbus.port import UNREADABLE, CanPort
 from skidbench.canbus.trace import SIM_EPOCH, TraceWriter
+from skidbench.controllers.config import TIME_MODES, TimeMode
 from skidbench.controllers.estimator import Estimator, IdealEstimator
 from skidbench.controllers.node import CONTROL_LOG_COLUMNS, ControllerNode, NodeConfig, Outcome
 from skidbench.controllers.realtime import realtime_thread
 from skidbench.controllers.trajectory import desired_trajectory
 from skidbench.controllers.wheel_law import WheelController
+from skidbench.dbc.errors import BadInputError
 
 from skidbench import dbc
 
-MODES = ("lockstep", "realtime")
+MODES = TIME_MODES
 START_STOP_ROWS = 64
 """Log rows allowed for beyond the control cycles (start-up and safe stop; more just grow)."""
 
@@ -77,7 +79,7 @@ class BusRun:
     bus_stats: dict[str, Any] = field(default_factory=dict)
 
 
-def make_controller(scenario: Scenario, letter: str, port: CanPort, mode: str,
+def make_controller(scenario: Scenario, letter: str, port: CanPort, mode: TimeMode,
                     estimator: Estimator | None, record: Callable[[list[float]], None] | None,
                     on_cycle: Callable[[int, int], None] | None = None,
                     node_config: dict[str, Any] | None = None) -> ControllerNode:
@@ -197,7 +199,7 @@ def bus_settings(interface: str | BusSettings = "virtual", channel: Any = None,
                        bitrate)
 
 
-def open_trace(path: str | Path | None, channel: str, mode: str) -> TraceWriter | None:
+def open_trace(path: str | Path | None, channel: str, mode: TimeMode) -> TraceWriter | None:
     """A staged trace file in the format of its name; lockstep time counts from SIM_EPOCH.
 
     It is written as ``trace.partial.log`` (for ``trace.log``) and takes its name when
@@ -208,7 +210,7 @@ def open_trace(path: str | Path | None, channel: str, mode: str) -> TraceWriter 
     return TraceWriter(path, channel, SIM_EPOCH if mode == "lockstep" else 0, staged=True)
 
 
-def make_port(bus: Any, codec: dbc.Codec, settings: BusSettings, mode: str, Ts: float,
+def make_port(bus: Any, codec: dbc.Codec, settings: BusSettings, mode: TimeMode, Ts: float,
               trace: TraceWriter | None = None, poll_interval: float = 0.0002) -> CanPort:
     """A node's port on ``bus``: lockstep clock on SYNC, the bus's bit rate, echo dropping.
 
@@ -237,7 +239,7 @@ Setup = Callable[[RobotNode, ControllerNode], None]
 (tests; a fault layer can wrap their ports here)."""
 
 
-async def _run_pair(scenario: Scenario, letter: str, settings: BusSettings, mode: str,
+async def _run_pair(scenario: Scenario, letter: str, settings: BusSettings, mode: TimeMode,
                     buses: tuple[Any, Any], trace: TraceWriter | None,
                     robot_trace: TraceWriter | None,
                     estimator: Estimator | None, options: RobotOptions,
@@ -309,7 +311,7 @@ async def _run_pair(scenario: Scenario, letter: str, settings: BusSettings, mode
 
 def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings = "virtual",
                channel: str | None = None, bitrate: int | None = None,
-               mode: str = "lockstep", trace_path: str | Path | None = None,
+               mode: TimeMode = "lockstep", trace_path: str | Path | None = None,
                trace_channel: str = "can0", robot_trace_path: str | Path | None = None,
                estimator: Estimator | None = None, options: RobotOptions | None = None,
                progress: Callable[[int, int], None] | None = None,
@@ -332,7 +334,7 @@ def run_on_bus(scenario: Scenario, letter: str, *, interface: str | BusSettings 
     :func:`skidbench.bench.runs.bus_run` and :func:`skidbench.run` build it.
     """
     if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r} (choose lockstep or realtime)")
+        raise BadInputError(f"unknown mode {mode!r} (choose lockstep or realtime)")
     settings = bus_settings(interface, channel, bitrate)
     stop = LockstepStop()
     if mode == "lockstep":  # the loop seldom yields: a signal is seen between cycles
@@ -492,7 +494,7 @@ def install_stop_signals(task: asyncio.Task) -> None:
         loop.add_signal_handler(signal.SIGTERM, task.cancel)
 
 
-async def serve_plant(scenario: Scenario, bus: Any, settings: BusSettings, mode: str,
+async def serve_plant(scenario: Scenario, bus: Any, settings: BusSettings, mode: TimeMode,
                       options: RobotOptions | None = None, codec: dbc.Codec | None = None,
                       plant_log: Recorder | None = None,
                       trace: TraceWriter | None = None,
@@ -528,7 +530,7 @@ async def serve_plant(scenario: Scenario, bus: Any, settings: BusSettings, mode:
 
 
 async def serve_controller(scenario: Scenario, letter: str, bus: Any, settings: BusSettings,
-                           mode: str, trace: TraceWriter | None,
+                           mode: TimeMode, trace: TraceWriter | None,
                            control_log: Recorder, estimator: Estimator | None = None,
                            codec: dbc.Codec | None = None,
                            progress: Callable[[int, int], None] | None = None,

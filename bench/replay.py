@@ -50,6 +50,7 @@ from skidbench.bench.timeseries import Recorder
 from skidbench.canbus.frame import Frame
 from skidbench.canbus.tracereader import TraceReadError, frame_problem, read_trace, record_unit
 from skidbench.controllers.cia402_master import drive_state
+from skidbench.dbc.errors import BadInputError
 
 from skidbench import dbc
 
@@ -102,7 +103,7 @@ _SLOTS_OF: dict[str, tuple[tuple[int, str], ...]] = {
 _NAN_ROW = [math.nan] * _NSLOT
 
 
-class ReplayError(ValueError):
+class ReplayError(BadInputError):
     """The trace file cannot be read at all (missing, a directory, no permission)."""
 
 

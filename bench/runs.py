@@ -15,9 +15,10 @@ from skidbench.bench.estimator_choice import DEFAULT_ESTIMATOR, ESTIMATORS, make
 from skidbench.bench.scenario import Scenario
 from skidbench.bench.sensors import make_sensors
 from skidbench.bench.simulate import Progress, RunResult, run_direct
+from skidbench.controllers.config import TimeMode
 
 DEFAULT_INTERFACE = "virtual"
-DEFAULT_MODE = "lockstep"
+DEFAULT_MODE: TimeMode = "lockstep"
 
 __all__ = ["DEFAULT_ESTIMATOR", "DEFAULT_INTERFACE", "DEFAULT_MODE", "ESTIMATORS", "bus_run",
            "direct_run"]
@@ -32,7 +33,7 @@ def direct_run(scenario: Scenario, controller: str, estimator: str = DEFAULT_EST
 
 
 def bus_run(scenario: Scenario, controller: str, estimator: str = DEFAULT_ESTIMATOR, *,
-            interface: Any = DEFAULT_INTERFACE, mode: str = DEFAULT_MODE,
+            interface: Any = DEFAULT_INTERFACE, mode: TimeMode = DEFAULT_MODE,
             trace_path: str | Path | None = None, trace_channel: str = "can0",
             codec: Any = None, progress: Callable[[int, int], None] | None = None,
             **options: Any) -> Any:

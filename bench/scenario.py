@@ -30,11 +30,12 @@ from skidbench.bench.terrain import (
     surface_table,
 )
 from skidbench.controllers.config import ControlConfig, DriveModel, Gains, Geometry, MotionSpec
+from skidbench.dbc.errors import BadInputError
 
 DEFAULT_SCENARIO = "default.toml"
 
 
-class ScenarioError(ValueError):
+class ScenarioError(BadInputError):
     """A scenario file or override that cannot be used; the message names the key."""
 
 

@@ -18,6 +18,7 @@ from skidbench.bench.metrics import INDEX_KEYS, INDEX_UNITS
 from skidbench.bench.outputs import atomic_path, write_json
 from skidbench.bench.scenario import Scenario, ScenarioError, load_scenario, parse_override
 from skidbench.bench.table import LABELS
+from skidbench.canbus.interfaces import BusError
 
 Runner = Callable[[Scenario, str], dict[str, Any]]
 """Runs one controller on one scenario and returns its quality indexes."""
@@ -121,6 +122,8 @@ def run(sweep: Sweep, runner: Runner, progress: Callable[[int, int], None] | Non
                 continue
             try:
                 sweep.results[(i, c)] = runner(sc, c)
+            except BusError:  # the bus, not this value: the sweep stops (exit 2)
+                raise
             except (ValueError, RuntimeError) as exc:  # e.g. an infeasible manoeuvre
                 sweep.results[(i, c)] = {"error": str(exc)}
             done += 1

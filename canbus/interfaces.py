@@ -23,6 +23,7 @@ from typing import Any
 import can
 import can.interfaces
 import can.util
+from skidbench.dbc.errors import BadInputError
 
 DEFAULT_INTERFACE = "virtual"
 FAST_INTERFACE = "skidbench"
@@ -49,7 +50,7 @@ and kept (otherwise a frame sent without a timestamp gets the time of reception)
 
 
 
-class BusError(Exception):
+class BusError(BadInputError):
     """The interface or channel cannot be opened (exit code 2 at the CLI)."""
 
 

@@ -54,6 +54,7 @@ from skidbench.canbus.frame import Frame, RawFrame
 from skidbench.canbus.trace import TraceWriter
 from skidbench.canbus.tracereader import frame_problem
 from skidbench.dbc import Codec
+from skidbench.dbc.errors import SkidbenchError
 
 from skidbench import dbc
 
@@ -679,5 +680,5 @@ class CanPort:
                 return None
 
 
-class _Unreadable(Exception):  # noqa: N818 - internal signal, counted where raised
+class _Unreadable(SkidbenchError):  # noqa: N818 - internal signal, counted where raised
     """The bus raised on a read; the reason is already counted."""

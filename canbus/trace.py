@@ -41,6 +41,7 @@ import can
 import numpy as np
 from can.io.logger import MESSAGE_WRITERS
 from skidbench.canbus.candump_text import formatter
+from skidbench.dbc.errors import BadInputError
 
 SIM_EPOCH = 1_700_000_000
 """Seconds added to simulated (lockstep) time in a trace: candump timestamps are epoch
@@ -78,7 +79,7 @@ def partial_path(path: str | Path) -> Path:
                        if fmt.endswith(".gz") else stem + mark + p.name[len(stem):])
 
 
-class TraceError(ValueError):
+class TraceError(BadInputError):
     """A trace file name python-can has no writer for (exit code 2 at the CLI)."""
 
 

@@ -25,13 +25,14 @@ from typing import IO, NamedTuple
 import can
 from can.io.player import MESSAGE_READERS
 from cantools.logreader import Parser
+from skidbench.dbc.errors import BadInputError
 
 MAX_LINE = 4096
 """Longest text line read as one (longer ones are skipped as 'overlong line')."""
 COMMENTS = ("#", ";", "//")
 
 
-class TraceReadError(ValueError):
+class TraceReadError(BadInputError):
     """The trace cannot be opened or its header is not the format its name says."""
 
 

@@ -30,6 +30,7 @@ from skidbench.controllers.sdo_client import (
     abort_text,
 )
 from skidbench.dbc import CONTROLLER_NODE, Codec, drive_frame_name
+from skidbench.dbc.errors import SkidbenchError
 
 __all__ = ["ConfigurationError", "DriveIdentity", "MappedSignal", "PdoExpectation",
            "configure_drives", "expected_pdos"]
@@ -51,7 +52,7 @@ OBJECT_NAMES = {0x1016: "consumer heartbeat time", 0x1018: "identity",
                 0x1A00: "TPDO1 mapping", 0x1A01: "TPDO2 mapping"}
 
 
-class ConfigurationError(Exception):
+class ConfigurationError(SkidbenchError):
     """A drive cannot be configured as the controller needs it (one line, names the drive)."""
 
 

@@ -8,6 +8,13 @@ from the bench). Units are SI throughout.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
+
+TimeMode = Literal["lockstep", "realtime"]
+"""How a bus run keeps time (docs/DESIGN.md, Time): ``lockstep``, each SYNC advances
+simulated time and every node waits for the frames due; ``realtime``, SYNC on the
+wall clock. The strings are what metrics.json, the CLI's --mode and the API take."""
+TIME_MODES: tuple[TimeMode, ...] = get_args(TimeMode)
 
 WHEELS = (0, 1, 2, 3)
 """Wheel indices in code: 0 FL (wheel 1), 1 FR (wheel 2), 2 RL (wheel 3), 3 RR (wheel 4)."""

@@ -61,6 +61,7 @@ from skidbench.controllers.cia402_master import (
     drive_state,
     next_controlword,
 )
+from skidbench.controllers.config import TimeMode
 from skidbench.controllers.estimator import Estimator, PlatformEstimate, SensorSample
 from skidbench.controllers.realtime import SPIN_S, SyncClock
 from skidbench.controllers.trajectory import DesiredSample, DesiredTrajectory
@@ -84,6 +85,7 @@ from skidbench.dbc import (
     emcy_frame_name,
     heartbeat_frame_name,
 )
+from skidbench.dbc.errors import SkidbenchError
 
 EMCY_TEXT = {0x2310: "overcurrent", 0x4310: "motor over-temperature", 0x8130: "heartbeat lost",
              0x8250: "RPDO timeout", 0x3210: "overvoltage", 0x5000: "device hardware",
@@ -122,7 +124,7 @@ _OMEGA, _CURRENT, _VOLTAGE = (attrgetter(a) for a in ("omega", "current", "volta
 """A drive view's measured wheel speed, current and voltage."""
 
 
-class StopRun(Exception):  # noqa: N818 - a request to stop, not an error type
+class StopRun(SkidbenchError):  # noqa: N818 - a request to stop, not an error type
     """Raised inside the loop to end the run safely with a reason."""
 
     def __init__(self, reason: str, exit_code: int = 1) -> None:
@@ -136,7 +138,7 @@ class NodeConfig:
     """Controller-node settings (seconds; lockstep timeouts are wall-clock)."""
 
     Ts: float = 0.005
-    mode: str = "lockstep"
+    mode: TimeMode = "lockstep"
     drives: tuple[int, ...] = (1, 2, 3, 4)
     gear_ratio: float = 81.4
     enable_timeout: float = 1.0  # s of SYNC time for the CiA 402 enable sequence

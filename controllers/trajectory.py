@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 from skidbench.controllers.config import MotionSpec
+from skidbench.dbc.errors import BadInputError
 
 _GRID_STEP = 1e-3  # s, pose precomputation grid (upper bound of a grid interval)
 MAX_DURATION = 600.0
@@ -34,7 +35,7 @@ _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
 
 
-class TrajectoryError(ValueError):
+class TrajectoryError(BadInputError):
     """The motion spec cannot be realised with the given limits."""
 
 

@@ -16,6 +16,7 @@ from typing import Final
 import cantools
 from cantools.database import Database, Message
 from skidbench.dbc import packers
+from skidbench.dbc.errors import BadInputError
 
 __all__ = [
     "ALL_NODES",
@@ -109,7 +110,7 @@ CANOPEN_OBJECT: Final = "CANopenObject"
 """Signal attribute naming the object dictionary entry a PDO signal carries ("0x6041:00")."""
 
 
-class DbcError(Exception):
+class DbcError(BadInputError):
     """The DBC file is missing or cannot be parsed."""
 
 

@@ -14,13 +14,17 @@ direct loop (no bus), as ``--direct``. ::
     sw = skidbench.sweep("motion.v_d", [0.4, 0.6], sc, direct=True, controllers="BD")
 
 Bad input raises ``ScenarioError`` (or ``TrajectoryError`` for a manoeuvre
-that cannot be flown) before anything runs.
+that cannot be flown) before anything runs. Every exception the project raises is
+a ``SkidbenchError``; bad input a ``BadInputError``, which is also a ``ValueError``.
 """
 
 from __future__ import annotations
 
 from importlib import metadata
 from typing import TYPE_CHECKING, Any
+
+from skidbench.controllers.config import TimeMode
+from skidbench.dbc.errors import BadInputError, ExitCode, SkidbenchError
 
 try:
     __version__ = metadata.version("skidbench")
@@ -32,8 +36,9 @@ except metadata.PackageNotFoundError:  # pragma: no cover - a bare checkout
 # not pay for numpy, numba and the plant when all they need is a bus or a control law.
 _API = ("CONTROLLERS", "Result", "Scenario", "ScenarioError", "TrajectoryError", "compare",
         "load_scenario", "run", "sweep", "write_report")
-__all__ = ["CONTROLLERS", "Result", "Scenario", "ScenarioError", "TrajectoryError", "__version__",
-           "compare", "load_scenario", "run", "sweep", "write_report"]
+__all__ = ["CONTROLLERS", "BadInputError", "ExitCode", "Result", "Scenario", "ScenarioError",
+           "SkidbenchError", "TimeMode", "TrajectoryError", "__version__", "compare",
+           "load_scenario", "run", "sweep", "write_report"]
 
 if TYPE_CHECKING:
     from skidbench.api import (

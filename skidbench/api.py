@@ -19,7 +19,9 @@ from skidbench.bench.runs import (
 )
 from skidbench.bench.scenario import Scenario, ScenarioError
 from skidbench.bench.scenario import load_scenario as _load_scenario
+from skidbench.controllers.config import TimeMode
 from skidbench.controllers.trajectory import DesiredTrajectory, TrajectoryError
+from skidbench.dbc.errors import ExitCode
 
 __all__ = ["CONTROLLERS", "Result", "Scenario", "ScenarioError", "TrajectoryError", "compare",
            "load_scenario", "run", "sweep", "write_report"]
@@ -85,7 +87,7 @@ def _letter(controller: str) -> str:
 
 def run(scenario: Scenario | None = None, controller: str = "A", *, direct: bool = False,
         estimator: str = DEFAULT_ESTIMATOR, interface: str = DEFAULT_INTERFACE,
-        channel: str | None = None, mode: str = DEFAULT_MODE,
+        channel: str | None = None, mode: TimeMode = DEFAULT_MODE,
         trace: str | Path | None = None) -> Result:
     """One controller on the scenario's manoeuvre (``skidbench run``).
 
@@ -124,7 +126,7 @@ def compare(scenario: Scenario | None = None, *, controllers: str = CONTROLLERS,
     for letter in controllers:
         res = run(sc, letter, **options)
         out[res.controller] = res
-        if res.exit_code == 130:
+        if res.exit_code == ExitCode.INTERRUPTED:
             raise KeyboardInterrupt
     return out
 
@@ -133,7 +135,7 @@ def sweep(param: str, values: Sequence[Any], scenario: str | Path | None = None,
           overrides: Mapping[str, Any] | Sequence[str] | None = None,
           controllers: str = CONTROLLERS, direct: bool = False,
           estimator: str = DEFAULT_ESTIMATOR, interface: str = SWEEP_INTERFACE,
-          mode: str = DEFAULT_MODE) -> Any:
+          mode: TimeMode = DEFAULT_MODE) -> Any:
     """Every controller at every value of one scenario key (``skidbench sweep``).
 
     ``scenario``: a TOML file or shipped name (None: the default), with
@@ -150,7 +152,7 @@ def sweep(param: str, values: Sequence[Any], scenario: str | Path | None = None,
     def runner(sc: Scenario, letter: str) -> dict[str, Any]:
         res = run(sc, letter, direct=direct, estimator=estimator, interface=interface,
                   mode=mode)
-        if res.exit_code == 130:
+        if res.exit_code == ExitCode.INTERRUPTED:
             raise KeyboardInterrupt
         return res.metrics if res.complete else {"error": res.reason}
 

@@ -82,6 +82,29 @@ def test_bad_input_raises_before_running() -> None:
         skidbench.sweep("robot.mass", [50, -3], direct=True)
 
 
+def test_the_time_model_is_one_of_two_strings_everywhere(tmp_path) -> None:
+    """TimeMode's values are the strings the CLI's --mode takes and metrics.json holds;
+    any other is bad input before a bus or a file is touched."""
+    import argparse
+    import typing
+
+    from skidbench.bench.cli import build_parser
+    from skidbench.controllers.config import TIME_MODES
+    from skidbench.controllers.node import NodeConfig
+
+    assert TIME_MODES == typing.get_args(skidbench.TimeMode) == ("lockstep", "realtime")
+    assert NodeConfig().mode == "lockstep"
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for command in ("run", "compare", "controller", "plant"):
+        mode = next(a for a in sub.choices[command]._actions if "--mode" in a.option_strings)
+        assert tuple(mode.choices) == TIME_MODES, command
+    trace = tmp_path / "t.log"
+    with pytest.raises(skidbench.BadInputError, match="unknown mode 'wallclock'") as err:
+        skidbench.run(skidbench.load_scenario(overrides=TINY), "A", mode="wallclock",
+                      trace=trace)
+    assert isinstance(err.value, ValueError) and not trace.exists()
+
+
 def test_overrides_take_python_values_and_set_strings() -> None:
     a = skidbench.load_scenario(overrides={"ground.mu_s": [0.9, 0.1, 0.9, 0.9],
                                            "ground.mu_k": 0.08, "motion.v_d": 0.5})

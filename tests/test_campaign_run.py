@@ -258,3 +258,19 @@ def test_progress_shows_rate_and_eta_or_nothing_when_quiet(tmp_path) -> None:
     assert shown[0].startswith("montecarlo: 3/8 runs") and shown[-1].startswith(
         "montecarlo: 8/8 runs (100 %)") and not quiet
     assert len(shown) == 2  # not a terminal: the first line, then every few seconds and the end
+
+
+def test_resume_onto_a_foreign_samples_file_is_bad_input(tmp_path, capsys) -> None:
+    """samples.csv with another campaign's columns: one line, exit 2, the file untouched."""
+    out = tmp_path / "c"
+    assert main(["montecarlo", *set_args(), *vary_args({"robot.mass": "uniform(45, 70)"}),
+                 "--samples", "1", "--controllers", "A", "--estimator", "ideal",
+                 "--workers", "0", "--quiet", "--out", str(out)]) == 0
+    foreign = "sample,controller,status,seed,ground.mu_s\n"
+    (out / "samples.csv").write_text(foreign)
+    capsys.readouterr()
+    assert main(["montecarlo", "--resume", "--workers", "0", "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("skidbench: error: ")
+    assert err[0].endswith("not this campaign's; use another --out")
+    assert (out / "samples.csv").read_text() == foreign

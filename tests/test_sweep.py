@@ -53,6 +53,23 @@ def test_an_infeasible_value_is_reported_not_fatal(tmp_path, capsys) -> None:
     assert rows[0]["error"] == "" and "L1" in rows[1]["error"]
 
 
+def test_a_bus_that_cannot_open_stops_the_sweep() -> None:
+    """A BusError is bad input for the whole sweep (exit 2), not one value's failed run,
+    though like the values' errors it is a ValueError."""
+    from skidbench.canbus.interfaces import BusError
+
+    plan = sw.plan("robot.mass", ["50", "60"], "A", None, [])
+    calls = []
+
+    def runner(sc, letter):
+        calls.append(letter)
+        raise BusError("cannot open socketcan channel 'can9': no such device")
+
+    with pytest.raises(BusError, match="can9"):
+        sw.run(plan, runner)
+    assert calls == ["A"] and plan.results == {}
+
+
 def test_sweep_over_the_bus_picks_the_in_process_interface_and_says_so(tmp_path,
                                                                        capsys) -> None:
     tiny = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",

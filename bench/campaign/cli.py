@@ -24,6 +24,7 @@ from skidbench.bench.campaign.plan import (
 )
 from skidbench.bench.campaign.runner import DEFAULT_ESTIMATOR, ESTIMATORS, STATUS_FAILED
 from skidbench.bench.campaign.section import parse_section
+from skidbench.dbc.errors import ExitCode
 
 DEFAULT_SAMPLES = 100
 DEFAULT_SEED = 0
@@ -195,7 +196,7 @@ def cmd_montecarlo(args: argparse.Namespace, after_sample=None) -> int:
         written = len(store.read())
         print(f"skidbench: interrupted: {written} of {total} runs are in {store.path}; "
               f"resume with: skidbench montecarlo --resume --out {out}", file=sys.stderr)
-        return 130
+        return ExitCode.INTERRUPTED
     finally:
         engine.close()
     return _finish(out, campaign, outcome, engine.description)
@@ -224,4 +225,4 @@ def _finish(out: Path, campaign: Campaign, outcome: Any, engine: str) -> int:
               f"{c['claim']}")
     print(f"wrote {out / 'samples.csv'}, {out / 'summary.json'}, {paths['report_md']}, "
           f"{paths['report_html']}")
-    return 1 if summary["runs"]["by_status"][STATUS_FAILED] else 0
+    return ExitCode.FAILED if summary["runs"]["by_status"][STATUS_FAILED] else ExitCode.OK

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from skidbench.dbc.errors import BadInputError
 
 TAIL = 1e-6
 """Quantile at which normal and lognormal draws are cut (±4.75 sd for a normal)."""
@@ -31,7 +32,7 @@ SYNTAX = "uniform(a,b), normal(mean,sd), lognormal(mean,sd) or choice(v1,v2,...)
 _CALL = re.compile(r"^\s*([A-Za-z_]+)\s*\((.*)\)\s*$", re.DOTALL)
 
 
-class DistributionError(ValueError):
+class DistributionError(BadInputError):
     """A distribution that cannot be parsed or has invalid parameters (one line)."""
 
 

@@ -21,6 +21,7 @@ from itertools import islice
 from typing import Any
 
 from skidbench.bench.campaign.runner import STATUS_FAILED, Row, SampleTask, run_task, task_rows
+from skidbench.dbc.errors import SkidbenchError
 
 TaskFunction = Callable[[Mapping[str, Any], SampleTask], list[Row]]
 WORKER_WAIT_S = 60.0
@@ -35,7 +36,7 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
-class EngineError(RuntimeError):
+class EngineError(SkidbenchError, RuntimeError):
     """The engine cannot start (no scheduler at the address, no workers, ...)."""
 
 

@@ -33,6 +33,7 @@ from skidbench.bench.scenario import (
     from_dict,
 )
 from skidbench.bench.terrain import PATCH_KEYS
+from skidbench.dbc.errors import BadInputError
 
 SAMPLING = ("lhs", "random")
 """Latin hypercube (default) or independent uniform draws."""
@@ -46,7 +47,7 @@ _KEY = re.compile(r"^([A-Za-z_]\w*)\.([A-Za-z_]\w*)(?:\[(\d+)\])?$")
 _PATCH_KEY = re.compile(r"^ground\.patches\[(\d+)\]\.([A-Za-z_]\w*)$")
 
 
-class CampaignError(ValueError):
+class CampaignError(BadInputError):
     """A campaign that cannot run as defined (bad key, distribution, value, option)."""
 
 

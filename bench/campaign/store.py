@@ -25,12 +25,13 @@ from typing import Any
 from skidbench.bench.campaign.distributions import toml_value
 from skidbench.bench.campaign.runner import TURN_SHARE, Row
 from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.dbc.errors import BadInputError
 
 FIXED = ("sample", "controller", "status", "seed")
 RESULTS = (*INDEX_KEYS, TURN_SHARE)
 
 
-class StoreError(ValueError):
+class StoreError(BadInputError):
     """samples.csv does not belong to this campaign."""
 
 

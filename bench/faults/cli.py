@@ -17,6 +17,7 @@ from skidbench.bench.faults.matrix import (
     run_matrix,
 )
 from skidbench.bench.outputs import write_text
+from skidbench.dbc.errors import ExitCode
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,7 +68,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
         stopped = "; workers stopped" if workers > 1 else ""
         print(f"skidbench: interrupted: {len(stop.rows)} of {stop.planned} runs finished, "
               f"in {out / 'faults.csv'} (no report){stopped}", file=sys.stderr)
-        return 130
+        return ExitCode.INTERRUPTED
     bar.close()
     problems = write_fault_report(out, rows)
     counts = {k: sum(r["outcome"] == k for r in rows) for k in ("completed", "safe_stop",
@@ -78,4 +79,4 @@ def cmd_faults(args: argparse.Namespace) -> int:
     for line in problems:
         print(f"not met: {line}")
     print(f"wrote {out / 'faults.csv'}, {out / 'report.md'}, {out / 'report.html'}")
-    return 1 if problems else 0
+    return ExitCode.FAILED if problems else ExitCode.OK

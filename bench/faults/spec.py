@@ -13,13 +13,15 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from skidbench.dbc.errors import BadInputError
+
 FRAME_KINDS = ("loss", "delay", "duplicate", "reorder", "corrupt", "babble", "random_frames",
                "silent", "bus_off")
 """skidbench.canbus.faults.FRAME_KINDS (written out: a scenario loads without python-can; a test
 holds the two equal)."""
 
 
-class FaultError(ValueError):
+class FaultError(BadInputError):
     """A fault table or ``--fault`` that cannot be used; the message names the key."""
 
 
