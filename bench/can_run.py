@@ -34,6 +34,7 @@ from skidbench.canbus.interfaces import (
     open_bus,
 )
 from skidbench.canbus.port import UNREADABLE, CanPort
+from skidbench.canbus.scheduler import InProcessScheduler
 from skidbench.canbus.trace import SIM_EPOCH, TraceWriter
 from skidbench.controllers.config import TIME_MODES, TimeMode
 from skidbench.controllers.estimator import Estimator, IdealEstimator
@@ -266,11 +267,11 @@ async def _run_pair(scenario: Scenario, letter: str, settings: BusSettings, mode
     for log in (plant_log, control_log):  # the run's rows, allocated once
         log.expect(node.n_cycles + START_STOP_ROWS)
     robot_node = RobotNode(robot, robot_port)
-    if not simulated:  # one event loop: a frame sent wakes the other node at once
-        ctrl_port.peers.append(robot_port)
-        robot_port.peers.append(ctrl_port)
-    else:  # one event loop: the robot answers when the controller waits, no loop round
-        ctrl_port.serve_peer = robot_node.serve
+    scheduler = InProcessScheduler(realtime=not simulated)  # the pair shares one loop
+    scheduler.join(ctrl_port)
+    scheduler.join(robot_port)
+    if simulated:  # the robot answers when the controller waits, no round of the loop
+        scheduler.serve_with(ctrl_port, robot_node.serve)
     if setup is not None:
         setup(robot_node, node)
     robot_task = asyncio.create_task(robot_node.run())

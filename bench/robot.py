@@ -379,7 +379,7 @@ class RobotNode:
         """Answer every frame already received, then the idle duties; True if any frame came.
 
         The body of ``run``'s loop, without its wait. In lockstep in one process the
-        controller's port calls it (``CanPort.serve_peer``) when it has nothing to
+        controller's port calls it (``InProcessScheduler.serve``) when it has nothing to
         read, so a cycle needs no round of the event loop; a failure then stops the
         robot (``failure``, raised by ``run``) instead of reaching the controller.
         """

@@ -59,7 +59,7 @@ from skidbench.bench.plant.plant import Plant
 from skidbench.bench.scenario import Scenario, ScenarioError, load_scenario
 from skidbench.bench.sensors import make_sensors
 from skidbench.bench.simulate import run_direct
-from skidbench.canbus.port import WireData
+from skidbench.canbus.speedups import WireData
 from skidbench.controllers.trajectory import DesiredTrajectory
 
 from skidbench import dbc
@@ -265,7 +265,7 @@ def bench_raw_bus(mix: Sequence[MixEntry], cycles: int, Ts: float, repeat: int =
     """Two buses of ``interface`` exchanging the mix, nothing else: the ceiling.
 
     Each frame is a fresh ``can.Message`` with a timestamp (as any sender must make),
-    its data as a port sends it (:class:`skidbench.canbus.port.WireData`);
+    its data as a port sends it (:class:`skidbench.canbus.speedups.WireData`);
     the controller side sends its frames and the robot side drains them, then the
     other way round, every cycle.
     """

@@ -9,6 +9,13 @@ prefix of the ID), gathered from a table made once per channel: a copy a row,
 not one per byte.
 ``tests/test_candump_batch.py`` holds the text equal to the one-line-per-frame
 reference (:func:`candump_line`) on random frames.
+
+A speed trick kept for its measured gain (see also ``canbus/speedups.py``): on
+4096 random frames, best of 7, 1.1 us a frame against 8.1 for a line at a time
+on the loaded 2-core machine (about 0.12 against 0.6 when idle); in
+``benchmarks/speed.py --quick`` the "candump trace" row of a lockstep cycle was
+189 us with a line at a time against 27-48 us with this formatter in four runs
+of the same minutes (about 3 % of a cycle).
 """
 
 from __future__ import annotations

@@ -366,44 +366,24 @@ def test_merge_truth_equals_a_row_by_row_join() -> None:
         assert merged.rows == want
 
 
-def test_a_drained_queue_is_taken_as_frame_by_frame(short_scenario) -> None:
-    """``_drain`` (the lockstep path of every frame) leaves the node as ``_take`` per frame."""
-    from skidbench.bench.can_run import make_controller
-    from skidbench.canbus.port import CanPort
+@pytest.mark.parametrize("options", [RobotOptions(), RobotOptions(overcurrent_trip=2.0)],
+                         ids=["clean", "drive-emcy"])
+def test_a_drained_queue_runs_as_frame_by_frame(short_scenario, tmp_path, options) -> None:
+    """The node's batched drain of a cycle's frames (the lockstep path of every frame)
+    gives the same run as taking the queued frames one at a time: the same trace, the
+    same control log and the same outcome, with drive faults (EMCY, Fault) among them."""
+    def one_at_a_time(robot_node, node) -> None:
+        def drain() -> None:
+            for f in node._queued():
+                node._take(f)
+        node._drain = drain
 
-    frames = [("TPDO1_1", {"Statusword": 0x237, "VelocityActual": 600.0, "CurrentActual": 1500}),
-              ("TPDO2_1", {"PositionActual": 1234, "VoltageApplied": 3.5}),
-              ("TPDO1_2", {"Statusword": 0x008, "VelocityActual": -60.0, "CurrentActual": 10}),
-              ("HEARTBEAT_3", {"NMT_State": 5}),
-              ("IMU_GYRO", {"GyroX": 0.0, "GyroY": 0.01, "GyroZ": 0.1}),
-              ("IMU_ACCEL", {"AccelX": 0.2, "AccelY": 0.0, "AccelZ": 9.8}),
-              ("GNSS_VELOCITY", {"VelX": 0.5, "VelY": 0.1, "VelZ": 0.0, "FixStatus": 1}),
-              ("REF_POSE", {"RefX": 1.0, "RefY": 2.0, "RefPsi": 0.3}),
-              ("REF_VELOCITY", {"RefVx": 0.4, "RefVy": 0.0, "RefOmega": 0.2})]
-    states = []
-    for by_frame in (True, False):
-        ctrl_bus = open_bus("virtual", f"drain-{by_frame}")
-        plant_bus = open_bus("virtual", f"drain-{by_frame}")
-        try:
-            node = make_controller(short_scenario, "A", CanPort(ctrl_bus, dbc.default_codec()),
-                                   "lockstep", None, None)
-            node._controlling = True
-            node.sync_index = 7
-            plant = CanPort(plant_bus, dbc.default_codec())
-            for name, values in frames:
-                plant.send(name, values)
-            if by_frame:
-                for f in node._queued():
-                    node._take(f)
-            else:
-                node._drain()
-            sensors = (node._accel, node._gyro, node._gnss_vel, node._gnss_fix, node._ref_pose,
-                       node._ref_vel)
-            states.append((node._seq, set(node._seen), sensors, node._fault_seen,
-                           [vars(d) for d in node.drives.values()]))
-        finally:
-            ctrl_bus.shutdown()
-            plant_bus.shutdown()
-    assert states[0] == states[1]
-    assert states[0][0] == len(frames) and states[0][3]  # drive 2 reported Fault
-    assert states[0][4][0]["status_seq"] == 1 and states[0][4][0]["status_cycle"] == 7
+    runs = []
+    for setup in (None, one_at_a_time):
+        path = tmp_path / f"{setup is None}.log"
+        res = run_on_bus(short_scenario, "D", trace_path=path, options=options, setup=setup)
+        runs.append((path.read_bytes(), np.asarray(res.control_log.rows, np.float64).tobytes(),
+                     res.outcome.exit_code, res.outcome.reason))
+    assert runs[0] == runs[1]
+    assert len(runs[0][0]) > 10_000 and len(runs[0][1]) > 1000
+    assert runs[0][2] == (0 if options.overcurrent_trip is None else 1)

@@ -264,7 +264,7 @@ def test_without_faults_the_port_talks_to_the_bus_itself(sc) -> None:
     seen = {}
 
     def setup(robot_node, node):
-        seen["bus"], seen["idle"] = node.port.bus, node.port.idle
+        seen["bus"], seen["idle"] = node.port.bus, node.port.scheduler.quiet_check(node.port)
 
     res, fr = run_with_faults(sc, "A", interface="skidbench", setup=setup)
     assert fr is None and "faults" not in res.metrics

@@ -88,7 +88,7 @@ def test_sent_data_deep_copies_as_an_independent_plain_bytearray() -> None:
     """The port's message data (cheap to deep-copy for python-can's virtual bus) is a bytearray."""
     import copy
 
-    from skidbench.canbus.port import WireData
+    from skidbench.canbus.speedups import WireData
 
     data = WireData(b"\x01\x02\x03")
     twin = copy.deepcopy(data)
@@ -99,19 +99,28 @@ def test_sent_data_deep_copies_as_an_independent_plain_bytearray() -> None:
 
 
 def test_sent_messages_are_python_cans_own() -> None:
-    """The port builds its messages slot by slot: every slot as can.Message sets it."""
-    from skidbench.canbus.port import WireData, _wire_message
+    """A frame the port sends reaches the other node as can.Message builds it, its data a
+    plain bytearray once python-can's virtual bus copied it."""
+    channel = f"port-frames-{next(_channels)}"
+    a, b = open_bus("virtual", channel), open_bus("virtual", channel)
+    try:
+        CanPort(a, CODEC, cycle_period=0.005).send_data("SYNC", b"\x05")
+        got = b.recv(1.0)
+    finally:
+        a.shutdown()
+        b.shutdown()
+    want = can.Message(timestamp=got.timestamp, arbitration_id=0x080, is_extended_id=False,
+                       data=b"\x05")
+    slots = [s for s in can.Message.__slots__ if s not in ("__weakref__", "channel")]
+    assert {s: getattr(got, s) for s in slots} == {s: getattr(want, s) for s in slots}
+    assert type(got.data) is bytearray and got.timestamp == 0.0
 
-    data = WireData(b"\x01\x02\x03")
-    ours = _wire_message(0.25, 0x181, data)
-    theirs = can.Message(timestamp=0.25, arbitration_id=0x181, is_extended_id=False, data=data)
-    slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
-    assert {s: getattr(ours, s) for s in slots} == {s: getattr(theirs, s) for s in slots}
-    assert type(ours) is can.Message and ours.data is data
 
-
-async def test_serve_peer_answers_a_wait_without_a_round_of_the_event_loop(pair) -> None:
+async def test_the_scheduler_has_the_peer_answer_a_wait_without_a_round_of_the_loop(
+        pair) -> None:
     """Lockstep in one process: recv has the peer answer now instead of yielding to it."""
+    from skidbench.canbus.scheduler import InProcessScheduler
+
     port, other = pair
     rounds = 0
 
@@ -130,12 +139,14 @@ async def test_serve_peer_answers_a_wait_without_a_round_of_the_event_loop(pair)
         send(other, 0x080, b"\x05")
         return True
 
-    port.serve_peer = serve_peer
+    scheduler = InProcessScheduler(realtime=False)
+    scheduler.join(port)
+    scheduler.serve_with(port, serve_peer)
     start = rounds
     frame = await port.recv(1.0)
     assert frame is not None and frame.name == "SYNC" and frame.signals["SYNC_Counter"] == 5
     assert rounds == start and served == [start]  # no yield: the counter task never ran
-    port.serve_peer = lambda: False  # a peer with nothing to say: the loop goes round
+    scheduler.serve_with(port, lambda: False)  # a peer with nothing to say: the loop goes round
     assert await port.recv(0.01) is None
     assert rounds > start
     counter.cancel()

@@ -159,7 +159,7 @@ def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
     small, held_small = _flooded_port(5_000)
     big, held_big = _flooded_port(50_000)
     for port in (small, big):
-        assert MALFORMED_KEYS <= len(port._malformed) <= MALFORMED_KEYS + 8  # + 'others'
+        assert MALFORMED_KEYS <= len(port.accounting.malformed) <= MALFORMED_KEYS + 8  # + 'others'
     sizes = []
     for port, n in ((small, 5_000), (big, 50_000)):
         summary = port_summary(port, 1.0)

@@ -81,7 +81,7 @@ def test_node_takes_the_ignored_controller_messages_undecoded(scenario) -> None:
 
 def test_a_robot_failure_while_the_controller_waits_stops_the_robot_not_the_controller(
         scenario) -> None:
-    """Lockstep in one process the controller's port has the robot answer (serve_peer): a
+    """Lockstep in one process the controller's port has the robot answer (its scheduler): a
     fault in the robot then ends the robot's task with it, and the controller stops safely."""
     from skidbench.bench.can_run import run_on_bus
     from skidbench.bench.scenario import load_scenario
@@ -93,7 +93,7 @@ def test_a_robot_failure_while_the_controller_waits_stops_the_robot_not_the_cont
     def setup(robot_node, node) -> None:
         robot = robot_node.robot
         on_frame = robot.on_frame
-        seen["served"] = node.port.serve_peer == robot_node.serve
+        seen["served"] = node.port.scheduler.server(node.port) == robot_node.serve
 
         def failing(name, signals):
             if name == dbc.SYNC and robot.syncs == 60:

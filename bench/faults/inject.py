@@ -386,8 +386,9 @@ class FaultRun:
                 return time.monotonic() - t0
         fb = FaultBus(port.bus, self.frame[side], clock=clock, observer=observer)
         port.use_bus(fb)
-        if port.simulated and channel_idle_check(fb.bus) is not None:
-            port.idle = fb.idle  # a lost frame is not waited for (lockstep, one process)
+        if (port.simulated and port.scheduler is not None
+                and channel_idle_check(fb.bus) is not None):
+            port.scheduler.quiet_when(port, fb.idle)  # a lost frame is not waited for
         self.buses[side] = fb
         return clock
 
