@@ -398,8 +398,11 @@ def bench_breakdown(sc: Scenario, letter: str, tmp: Path, interface: str) -> dic
     """
     from skidbench.bench.plant.plant import Plant as _Plant
     from skidbench.bench.robot import EmulatedRobot
+    from skidbench.controllers.control_log import ControlLog
     from skidbench.controllers.estimator import IdealEstimator
+    from skidbench.controllers.frames import SensorBuffer
     from skidbench.controllers.node import ControllerNode
+    from skidbench.controllers.supervisor import DriveSupervisor
     from skidbench.controllers.trajectory import DesiredTrajectory as _Trajectory
     from skidbench.controllers.wheel_law import WheelController
     from skidbench.firmware_model.drive import DriveDevice
@@ -412,8 +415,8 @@ def bench_breakdown(sc: Scenario, letter: str, tmp: Path, interface: str) -> dic
                    (DriveDevice, "on_frame"), (DriveDevice, "tick_into")],
         "sensors": [(sensors, "measure")],
         "controller": [(WheelController, "step"), (_Trajectory, "sample"),
-                       (IdealEstimator, "update"), (ControllerNode, "_log"),
-                       (ControllerNode, "_sample_now"), (ControllerNode, "_check_heartbeats")],
+                       (IdealEstimator, "update"), (ControlLog, "write"),
+                       (SensorBuffer, "sample"), (DriveSupervisor, "check_heartbeats")],
         "control_phase": [(ControllerNode, "_control")],
     }
     with stopwatch(groups) as spent:

@@ -4,7 +4,7 @@ The bench runs the emulated robot and the controller in one event loop on an
 in-process bus (python-can's ``virtual``, ``skidbench``). Each node's port
 would then wait for the other node by yielding to the loop; the scheduler
 lets them hand the turn over directly instead. It is made where the pair is
-built (``bench.can_run``) and given to the ports of that process
+built (``skidbench.bench.can_run``) and given to the ports of that process
 (``join``), which call it at three points:
 
 - ``sent(port)`` after each frame a port sends, in real time only

@@ -256,8 +256,8 @@ def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenari
     try:
         node = make_controller(short_scenario, "A", CanPort(ctrl_bus, codec, simulated=False),
                                "realtime", None, None)
-        node._controlling = True
-        node._missing = {"TPDO1_2", "TPDO2_2"}  # what the last compute point went without
+        node.supervisor.controlling = True
+        node.collector.missing = {"TPDO1_2", "TPDO2_2"}  # what the last compute point went without
         drive = CanPort(drive_bus, codec, simulated=False)
         t_sync = drive.wall_clock()
         drive.wall_clock = lambda: t_sync - 0.001  # sent before this SYNC
@@ -267,10 +267,10 @@ def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenari
         drive.wall_clock = lambda: t_sync + 0.0005  # this cycle's answer
         drive.send("TPDO1_3", {"Statusword": 0x237, "VelocityActual": 60.0,
                                "CurrentActual": 100})
-        node._begin_cycle(t_sync)
+        node.collector.begin_cycle(t_sync, node.sync.deadline, True)
         assert node.outcome.timing.late_frames == 1
         assert node.drives[2].current == pytest.approx(1.5)  # the late value is used
-        assert node._seen == {"TPDO1_3"}  # this cycle's, counted for this cycle
+        assert node.collector.seen == {"TPDO1_3"}  # this cycle's, counted for this cycle
     finally:
         ctrl_bus.shutdown()
         drive_bus.shutdown()
@@ -286,8 +286,8 @@ def test_real_time_waits_again_for_a_drive_that_missed_a_cycle(short_scenario) -
         for mode, waited in (("realtime", True), ("lockstep", False)):
             node = make_controller(short_scenario, "A", CanPort(bus, dbc.default_codec()),
                                    mode, None, None)
-            node._silent[2] = 1
-            assert ({"TPDO1_2", "TPDO2_2"} <= node._wanted()) is waited, mode
+            node.collector.silent[2] = 1
+            assert ({"TPDO1_2", "TPDO2_2"} <= node.collector.wanted()) is waited, mode
     finally:
         bus.shutdown()
 
@@ -306,15 +306,15 @@ def test_log_uncertainty_columns_are_estimate_sd_and_nees3(short_scenario) -> No
         node = make_controller(short_scenario, "D", CanPort(bus, dbc.default_codec()),
                                "lockstep", None, None)
         geometry = node.law.geometry
-        node._ref_vel = (0.4, 0.01, 0.2)
+        ref_vel = (0.4, 0.01, 0.2)
         plain = PlatformEstimate(0.5, 0.0, 0.1)
         for _ in range(2):
-            assert repr(node._uncertainty(plain)) == repr(
+            assert repr(node.log.uncertainty(plain, ref_vel)) == repr(
                 [*estimate_sd(plain, geometry), nees3(plain, None)])
         cov = np.diag([0.01, 0.02, 0.03, 0.04])
         with_cov = PlatformEstimate(0.5, 0.0, 0.1, cov=cov)
-        got = node._uncertainty(with_cov)
-        assert got == [*estimate_sd(with_cov, geometry), nees3(with_cov, node._ref_vel)]
+        got = node.log.uncertainty(with_cov, ref_vel)
+        assert got == [*estimate_sd(with_cov, geometry), nees3(with_cov, ref_vel)]
         assert all(math.isfinite(x) for x in got)
     finally:
         bus.shutdown()
@@ -366,24 +366,46 @@ def test_merge_truth_equals_a_row_by_row_join() -> None:
         assert merged.rows == want
 
 
-@pytest.mark.parametrize("options", [RobotOptions(), RobotOptions(overcurrent_trip=2.0)],
-                         ids=["clean", "drive-emcy"])
-def test_a_drained_queue_runs_as_frame_by_frame(short_scenario, tmp_path, options) -> None:
-    """The node's batched drain of a cycle's frames (the lockstep path of every frame)
-    gives the same run as taking the queued frames one at a time: the same trace, the
-    same control log and the same outcome, with drive faults (EMCY, Fault) among them."""
-    def one_at_a_time(robot_node, node) -> None:
-        def drain() -> None:
-            for f in node._queued():
-                node._take(f)
-        node._drain = drain
+def test_a_drained_queue_is_taken_as_frame_by_frame(short_scenario) -> None:
+    """``drain`` (the lockstep path of every frame) leaves the node as ``take`` per frame."""
+    from skidbench.bench.can_run import make_controller
+    from skidbench.canbus.port import CanPort
 
-    runs = []
-    for setup in (None, one_at_a_time):
-        path = tmp_path / f"{setup is None}.log"
-        res = run_on_bus(short_scenario, "D", trace_path=path, options=options, setup=setup)
-        runs.append((path.read_bytes(), np.asarray(res.control_log.rows, np.float64).tobytes(),
-                     res.outcome.exit_code, res.outcome.reason))
-    assert runs[0] == runs[1]
-    assert len(runs[0][0]) > 10_000 and len(runs[0][1]) > 1000
-    assert runs[0][2] == (0 if options.overcurrent_trip is None else 1)
+    frames = [("TPDO1_1", {"Statusword": 0x237, "VelocityActual": 600.0, "CurrentActual": 1500}),
+              ("TPDO2_1", {"PositionActual": 1234, "VoltageApplied": 3.5}),
+              ("TPDO1_2", {"Statusword": 0x008, "VelocityActual": -60.0, "CurrentActual": 10}),
+              ("HEARTBEAT_3", {"NMT_State": 5}),
+              ("IMU_GYRO", {"GyroX": 0.0, "GyroY": 0.01, "GyroZ": 0.1}),
+              ("IMU_ACCEL", {"AccelX": 0.2, "AccelY": 0.0, "AccelZ": 9.8}),
+              ("GNSS_VELOCITY", {"VelX": 0.5, "VelY": 0.1, "VelZ": 0.0, "FixStatus": 1}),
+              ("REF_POSE", {"RefX": 1.0, "RefY": 2.0, "RefPsi": 0.3}),
+              ("REF_VELOCITY", {"RefVx": 0.4, "RefVy": 0.0, "RefOmega": 0.2})]
+    states = []
+    for by_frame in (True, False):
+        ctrl_bus = open_bus("virtual", f"drain-{by_frame}")
+        plant_bus = open_bus("virtual", f"drain-{by_frame}")
+        try:
+            node = make_controller(short_scenario, "A", CanPort(ctrl_bus, dbc.default_codec()),
+                                   "lockstep", None, None)
+            node.supervisor.controlling = True
+            node.sync.index = 7
+            plant = CanPort(plant_bus, dbc.default_codec())
+            for name, values in frames:
+                plant.send(name, values)
+            collector, buffer = node.collector, node.sensors
+            if by_frame:
+                for f in collector.queued():
+                    collector.take(f)
+            else:
+                collector.drain()
+            sensors = (buffer.accel, buffer.gyro, buffer.gnss_vel, buffer.gnss_fix,
+                       buffer.ref_pose, buffer.ref_vel)
+            states.append((node.frames.seq, set(collector.seen), sensors,
+                           node.supervisor.fault_seen,
+                           [vars(d) for d in node.drives.values()]))
+        finally:
+            ctrl_bus.shutdown()
+            plant_bus.shutdown()
+    assert states[0] == states[1]
+    assert states[0][0] == len(frames) and states[0][3]  # drive 2 reported Fault
+    assert states[0][4][0]["status_seq"] == 1 and states[0][4][0]["status_cycle"] == 7

@@ -174,11 +174,12 @@ def _stall_robot_answers(first: int, count: int):
 
         def stalled(name, signals):
             out = on_frame(name, signals)
-            if (name == "SYNC" and node._controlling and state["stalled"] < count
+            if (name == "SYNC" and node.supervisor.controlling and state["stalled"] < count
                     and node.outcome.cycles >= first):
                 state["stalled"] += 1
                 now = time.monotonic()
-                t_sync = node._t0_wall + (now - node._t0_wall) // Ts * Ts
+                t0 = node.sync.t0_wall
+                t_sync = t0 + (now - t0) // Ts * Ts
 
                 def stall_then_answer() -> None:
                     time.sleep(max(t_sync + 0.7 * Ts - time.monotonic(), 0.0))
@@ -189,14 +190,15 @@ def _stall_robot_answers(first: int, count: int):
             return out
 
         robot.on_frame = stalled
-        check_silence = node._check_silence
+        supervisor = node.supervisor
+        check_silence = supervisor.check_silence
 
         def heard():  # each stalled cycle's silence counters, at its compute point
             if len(state["heard"]) < state["stalled"]:
-                state["heard"].append(list(node._silent.values()))
+                state["heard"].append(list(supervisor.silent.values()))
             return check_silence()
 
-        node._check_silence = heard
+        supervisor.check_silence = heard
 
     return setup, state
 
@@ -221,21 +223,22 @@ def test_a_cycle_whose_loop_came_after_its_compute_point_still_hears_the_robot(t
     state: dict[str, Any] = {"held": None, "heard": None}
 
     def setup(robot_node, node) -> None:
-        begin_cycle, check_silence = node._begin_cycle, node._check_silence
+        collector, supervisor = node.collector, node.supervisor
+        begin_cycle, check_silence = collector.begin_cycle, supervisor.check_silence
 
-        def held_begin(t_sync):
-            if node._controlling and node.outcome.cycles == 40 and state["held"] is None:
+        def held_begin(t_sync, sync_deadline, controlling):
+            if controlling and node.outcome.cycles == 40 and state["held"] is None:
                 state["held"] = node.sync_index - 1
-                time.sleep(max(node._sync_deadline + 0.9 * node.cfg.Ts - time.monotonic(),
+                time.sleep(max(sync_deadline + 0.9 * node.cfg.Ts - time.monotonic(),
                                0.0) + 0.0002)
-            begin_cycle(t_sync)
+            begin_cycle(t_sync, sync_deadline, controlling)
 
         def heard():
             if state["held"] is not None and state["heard"] is None:
-                state["heard"] = list(node._silent.values())
+                state["heard"] = list(supervisor.silent.values())
             return check_silence()
 
-        node._begin_cycle, node._check_silence = held_begin, heard
+        collector.begin_cycle, supervisor.check_silence = held_begin, heard
 
     res = run_on_bus(tiny, "A", mode="realtime", channel="rt-late-loop", setup=setup)
     assert res.outcome.exit_code == 0, res.outcome.reason

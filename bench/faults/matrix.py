@@ -199,8 +199,8 @@ def _worker_signals() -> None:
     """A pool worker ignores Ctrl-C (the terminal's goes to the whole process group): the
     parent decides, and stops the workers itself (:func:`stop_pool`). SIGTERM is the
     default again: a worker forks with the parent's handler, which turns SIGTERM into
-    KeyboardInterrupt (:func:`bench.campaign.cli.sigterm_as_interrupt`), and an idle
-    worker would die printing its traceback; a lockstep run in a worker installs its own
+    KeyboardInterrupt (:func:`skidbench.bench.campaign.cli.sigterm_as_interrupt`), and
+    an idle worker would die printing its traceback; a lockstep run in a worker installs its own
     handler for its control cycles. On Linux a worker is killed when the parent dies
     (SIGKILL included), so none is orphaned."""
     import ctypes
