@@ -1,16 +1,48 @@
-"""Shared fixtures: the default scenario and small helpers."""
+"""Shared fixtures: the default scenario, the short manoeuvres the tests run, small helpers.
+
+Test modules use the manoeuvre constants at module level with ``from conftest import
+SHORT_MOTION`` (pytest puts tests/ on sys.path) and the fixtures inside a test.
+"""
 
 from __future__ import annotations
 
 import importlib.util
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
 
 import pytest
 
 from bench.scenario import Scenario, load_scenario
+
+SHORT_MOTION: tuple[str, ...] = ("motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0",
+                                 "motion.phi=1.0", "motion.settle_time=0.2")
+"""The short manoeuvre (scenario overrides): 0.8 m straight, a 1 rad turn of 1 m radius,
+0.8 m straight, 0.2 s settle; a 5.1 s run with every phase of the default one (11.2 s + 1 s)."""
+
+TINY_MOTION: tuple[str, ...] = ("motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0",
+                                "motion.phi=0.05", "motion.v_d=0.2", "motion.a_max=4.0",
+                                "motion.eps_max=8.0")
+"""A 0.5 s manoeuvre (benchmarks/speed.py's TINY_MOTION) for tests that need a run, not
+its tracking; each test adds the ``motion.settle_time`` it needs."""
+
+
+def as_cli_sets(overrides: Sequence[str]) -> list[str]:
+    """Scenario overrides as command-line arguments: ``["--set", kv, ...]``."""
+    return [arg for kv in overrides for arg in ("--set", kv)]
+
+
+@pytest.fixture
+def short_overrides() -> list[str]:
+    """:data:`SHORT_MOTION` as a fresh list (a test may extend it)."""
+    return list(SHORT_MOTION)
+
+
+@pytest.fixture
+def short_cli_sets() -> list[str]:
+    """:data:`SHORT_MOTION` as ``--set`` arguments for a CLI call."""
+    return as_cli_sets(SHORT_MOTION)
 
 
 @pytest.fixture(scope="session")

@@ -14,12 +14,12 @@ import time
 
 import can
 import pytest
+from conftest import SHORT_MOTION, as_cli_sets
 
 from bench.cli import main
 from bench.metrics import INDEX_KEYS
 
-SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
-         "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+SHORT = as_cli_sets(SHORT_MOTION)
 CLI = [sys.executable, "-m", "bench.cli"]
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 
 import pytest
+from conftest import SHORT_MOTION
 
 import dbc
 from bench.can_run import run_on_bus
@@ -14,8 +15,7 @@ from canbus.busload import compute_busload
 from dbc import default_database
 
 LAST_LINE = re.compile(r"bus load: \d+\.\d % of \d+ bit/s")
-SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
-         "motion.settle_time=0.2"]
+SHORT = list(SHORT_MOTION)
 
 
 def _run(capsys, *argv: str) -> tuple[int, list[str], str]:

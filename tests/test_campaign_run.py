@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TINY_MOTION
 from scipy.stats import norm, spearmanr
 
 from bench.campaign import runner
@@ -24,8 +25,7 @@ from bench.metrics import INDEX_KEYS
 from bench.outputs import write_json
 from bench.scenario import load_raw
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.1"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.1"]
 """A 0.6 s manoeuvre (benchmarks/speed.py's TINY_MOTION with a short settle time)."""
 VARY = {"robot.mass": "uniform(45, 70)", "ground.mu_s": "uniform(0.85, 1.0)",
         "ground.mu_s[2]": "uniform(0.75, 0.95)", "ground.C_s": "lognormal(3000, 300)"}

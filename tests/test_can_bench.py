@@ -11,6 +11,7 @@ import sys
 import can
 import numpy as np
 import pytest
+from conftest import SHORT_MOTION
 
 import dbc
 from bench.can_run import run_on_bus
@@ -21,8 +22,7 @@ from bench.simulate import run_direct
 from canbus.interfaces import BusError, open_bus, socketcan_available
 from canbus.trace import SIM_EPOCH
 
-SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
-         "motion.settle_time=0.2"]
+SHORT = list(SHORT_MOTION)
 
 # Quantisation steps of what the controller sees on the bus (DBC LSBs / encoder)
 ENCODER_SPEED_STEP = 2 * math.pi / (4096 * 81.4) / 0.005  # one increment per period, rad/s

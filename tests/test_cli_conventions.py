@@ -7,11 +7,11 @@ import json
 
 import can.cli
 import pytest
+from conftest import TINY_MOTION
 
 from bench.cli import build_parser, main
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.1"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.1"]
 """A 0.5 s manoeuvre."""
 BUS_COMMANDS = {"compare", "run", "sweep", "plant", "controller"}
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from conftest import TINY_MOTION
 
 from bench.can_run import run_on_bus
 from bench.columns import COLUMNS, describe, markdown
@@ -14,8 +15,7 @@ from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS
 from controllers.node import CONTROL_LOG_COLUMNS
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "TIMESERIES.md"
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0"]
+TINY = list(TINY_MOTION)
 
 
 def test_every_column_of_the_runs_and_the_controller_log_is_described() -> None:

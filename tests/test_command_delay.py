@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from conftest import SHORT_MOTION
 
 from bench.can_run import run_on_bus
 from bench.scenario import load_scenario
 from bench.simulate import run_direct
 
-SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
-         "motion.settle_time=0.2"]
+SHORT = list(SHORT_MOTION)
 
 
 def _check(cols: dict[str, np.ndarray], tol: float) -> None:

@@ -22,6 +22,8 @@ from bench.estimator_scoring import COMPONENTS, chi2_bound, consistency
 from bench.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
+# Its own 2.9 s manoeuvre, not conftest.SHORT_MOTION: the consistency statistics below
+# (bands over SEEDS, MIN_SHARE) are of runs on this one.
 SHORT = ["motion.L1=0.5", "motion.L2=0.3", "motion.phi=0.4", "motion.settle_time=0.2"]
 SEEDS = range(1, 7)
 MIN_SHARE = 0.85

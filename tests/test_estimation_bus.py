@@ -37,10 +37,9 @@ def test_slip_compensation_keeps_its_advantage_with_the_ekf(ekf_runs) -> None:
             assert e[good] < 0.5 * e[bad], e
 
 
-def test_ekf_sees_no_truth(ekf_runs) -> None:
+def test_ekf_sees_no_truth(ekf_runs, short_overrides) -> None:
     """The reference frames are on the bus, but the EKF never reads them."""
-    sc = load_scenario(overrides=["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0",
-                                  "motion.phi=1.0", "motion.settle_time=0.2"])
+    sc = load_scenario(overrides=short_overrides)
     from bench.robot import RobotOptions
 
     with_ref = run_on_bus(sc, "B", estimator=make_estimator(sc, "ekf"))
@@ -50,14 +49,13 @@ def test_ekf_sees_no_truth(ekf_runs) -> None:
     assert with_ref.metrics["e_p_max"] == pytest.approx(without.metrics["e_p_max"], rel=1e-12)
 
 
-def test_estimator_choice(tmp_path) -> None:
+def test_estimator_choice(tmp_path, short_cli_sets) -> None:
     sc = load_scenario()
     assert isinstance(make_estimator(sc, "ekf"), EkfEstimator)
     assert isinstance(make_estimator(sc, "ideal"), IdealEstimator)
     with pytest.raises(ValueError, match="unknown estimator"):
         make_estimator(sc, "oracle")
-    short = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
-             "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+    short = short_cli_sets
     assert main(["run", "--controller", "D", "--quiet", "--out", str(tmp_path / "e"),
                  *short]) == 0
     assert main(["run", "--controller", "D", "--quiet", "--estimator", "ideal",

@@ -9,6 +9,7 @@ import time
 
 import can
 import pytest
+from conftest import TINY_MOTION
 
 from bench.can_run import run_on_bus
 from bench.cli import main
@@ -22,8 +23,7 @@ from canbus.interfaces import (
     resolve,
 )
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.0"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.0"]
 
 
 # --------------------------------------------------------------- names and errors

@@ -494,7 +494,8 @@ def _fingerprint(od) -> list:
     return out
 
 
-def test_the_shared_parsed_dictionaries_are_left_as_parsed_by_a_run() -> None:
+def test_the_shared_parsed_dictionaries_are_left_as_parsed_by_a_run(
+        short_overrides) -> None:
     """Devices of a node id share its parsed dictionary, run after run: a bus run (SDO
     configuration included) changes none of it, and a value one drive is given by SDO is
     not the next robot's (it starts from the EDS defaults)."""
@@ -502,9 +503,7 @@ def test_the_shared_parsed_dictionaries_are_left_as_parsed_by_a_run() -> None:
     from bench.robot import EmulatedRobot
     from bench.scenario import load_scenario
 
-    short_scenario = load_scenario(overrides=["motion.L1=0.8", "motion.L2=0.8",
-                                              "motion.R_t=1.0", "motion.phi=1.0",
-                                              "motion.settle_time=0.2"])
+    short_scenario = load_scenario(overrides=short_overrides)
     ods = [load_dictionary(DRIVE_EDS, n) for n in dbc.DRIVE_NODES]
     ods += [load_dictionary(SENSOR_EDS, n) for n in (dbc.IMU_NODE, dbc.GNSS_NODE,
                                                      dbc.REFPOSE_NODE)]

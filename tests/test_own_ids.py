@@ -8,6 +8,7 @@ import socket
 
 import can
 import pytest
+from conftest import TINY_MOTION
 
 import dbc
 from bench.can_run import run_on_bus
@@ -15,8 +16,7 @@ from bench.scenario import load_scenario
 from canbus.interfaces import BusSettings, open_bus
 from canbus.port import CanPort
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.3"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.3"]
 
 
 @pytest.fixture(scope="module")

@@ -21,6 +21,8 @@ from bench.timeseries import CONTROL_COLUMNS, PLANT_COLUMNS
 from controllers.trajectory import DesiredTrajectory
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# Its own manoeuvre, not conftest.SHORT_MOTION: PHASES below (the figures' phase
+# shading) are this one's phase times.
 SHORT = ["motion.L1=0.6", "motion.L2=0.6", "motion.phi=0.5", "motion.settle_time=0.2"]
 
 

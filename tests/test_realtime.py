@@ -13,14 +13,14 @@ import time
 from typing import Any
 
 import pytest
+from conftest import TINY_MOTION
 
 from bench.can_run import degraded_warning, run_on_bus, timing_summary
 from bench.scenario import load_scenario
 from controllers.node import Outcome, Timing
 from controllers.realtime import SyncClock
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.5"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.5"]
 
 
 @pytest.fixture(scope="module")

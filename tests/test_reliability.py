@@ -14,6 +14,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import SHORT_MOTION, as_cli_sets
 
 from bench.cli import main
 from bench.faults.matrix import MATRIX_MOTION
@@ -291,8 +292,7 @@ def test_sigterm_to_a_campaign_stops_its_dask_workers(tmp_path) -> None:
 
 
 # ------------------------------------------------------------------ sweeps
-SWEEP_SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
-               "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+SWEEP_SHORT = as_cli_sets(SHORT_MOTION)
 
 
 def test_a_sweep_above_its_bound_is_refused(tmp_path, capsys) -> None:

@@ -32,6 +32,7 @@ import random
 
 import numpy as np
 import pytest
+from conftest import SHORT_MOTION
 
 from bench.can_run import run_on_bus
 from bench.cli import main
@@ -41,8 +42,7 @@ from bench.scenario import load_scenario
 from bench.timeseries import read_csv
 from canbus.tracereader import frame_problem, read_line
 
-SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
-         "motion.settle_time=0.2"]
+SHORT = list(SHORT_MOTION)
 
 ENC = 2 * math.pi / (4096 * 81.4 * 0.005)  # rad/s: one encoder increment per period
 HALF = {"omega_d": 0.0005, "vx_d": 0.00025, "Omega_d": 0.0001,  # controller diagnostics

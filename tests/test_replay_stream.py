@@ -22,14 +22,14 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import SHORT_MOTION
 
 from bench.can_run import run_on_bus
 from bench.cli import main
 from bench.replay import GAP_PERIODS, replay, replay_trace
 from bench.scenario import load_scenario
 
-SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
-         "motion.settle_time=0.2"]
+SHORT = list(SHORT_MOTION)
 
 
 @pytest.fixture(scope="module")

@@ -10,13 +10,13 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import TINY_MOTION
 
 from bench.cli import main
 from bench.outputs import write_json
 from bench.timeseries import Recorder
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.3"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.3"]
 SET_TINY = [a for kv in TINY for a in ("--set", kv)]
 CLI = [sys.executable, "-m", "bench.cli"]
 EARLIER = {"metrics.json": '{"earlier": true}\n', "timeseries.csv": "t\n0\n",

@@ -9,6 +9,7 @@ import time
 
 import can
 import pytest
+from conftest import TINY_MOTION
 
 import dbc
 from bench.can_run import run_on_bus
@@ -19,8 +20,7 @@ from bench.scenario import load_scenario
 from canbus.interfaces import open_bus
 from canbus.port import CanPort
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0"]
+TINY = list(TINY_MOTION)
 """A 0.5 s manoeuvre (benchmarks/speed.py's TINY_MOTION)."""
 ENABLE = (0x06, 0x07, 0x0F)
 

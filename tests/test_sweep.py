@@ -6,14 +6,14 @@ import csv
 import json
 
 import pytest
+from conftest import SHORT_MOTION, TINY_MOTION, as_cli_sets
 
 from bench import sweep as sw
 from bench.cli import main
 from bench.metrics import INDEX_KEYS
 from bench.scenario import ScenarioError
 
-SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
-         "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+SHORT = as_cli_sets(SHORT_MOTION)
 
 
 def test_sweep_writes_csv_json_and_figure(tmp_path, capsys) -> None:
@@ -56,9 +56,7 @@ def test_an_infeasible_value_is_reported_not_fatal(tmp_path, capsys) -> None:
 
 def test_sweep_over_the_bus_picks_the_in_process_interface_and_says_so(tmp_path,
                                                                        capsys) -> None:
-    tiny = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-            "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0",
-            "motion.settle_time=0.0"]
+    tiny = [*TINY_MOTION, "motion.settle_time=0.0"]
     argv = ["sweep", "--param", "motion.v_d", "--values", "0.2", "0.3", "--controllers", "B",
             "--estimator", "ideal", "--quiet", "--out", str(tmp_path)]
     for item in tiny:

@@ -9,6 +9,7 @@ import time
 
 import can
 import pytest
+from conftest import TINY_MOTION
 
 import dbc
 from bench.can_run import run_on_bus
@@ -19,8 +20,7 @@ from bench.scenario import load_scenario
 from canbus.busload import frame_bits
 from canbus.trace import SIM_EPOCH, CandumpWriter, TraceError, TraceWriter, trace_format
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.1"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.1"]
 FORMATS = ["asc", "blf", "csv", "trc", "db", "log.gz", "asc.gz", "csv.gz"]
 HAS_MF4 = importlib.util.find_spec("asammdf") is not None
 
