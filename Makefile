@@ -1,5 +1,6 @@
-# skidbench: `make demo` runs the paper comparison, `make test` the whole suite.
-# Both create .venv and install the project into it on a fresh machine.
+# skidbench: `make demo` runs the paper comparison, `make test` the whole suite,
+# `make test-fast` its fast tier.
+# All create .venv and install the project into it on a fresh machine.
 
 PYTHON ?= python3
 VENV := .venv
@@ -9,7 +10,7 @@ OUT ?= runs/paper
 # `make lock` refreshes it
 LOCK := requirements/lock.txt
 
-.PHONY: demo test lint bench clean can-utils lock
+.PHONY: demo test test-fast lint bench clean can-utils lock
 
 $(BIN)/python:
 	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "skidbench needs Python >= 3.11"'
@@ -26,9 +27,16 @@ $(VENV)/.installed-dev: pyproject.toml $(LOCK) | $(BIN)/python
 demo: $(VENV)/.installed
 	$(BIN)/skidbench compare --out $(OUT)
 
+# The whole suite (under 5 min on 2 cores), with the 15 longest tests listed at the end.
 test: $(VENV)/.installed-dev can-utils
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
+
+# The fast tier (under 60 s): no process started, no wall-clock wait, no full manoeuvre.
+FAST := not slow and not subprocess and not wallclock
+test-fast: $(VENV)/.installed-dev
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -m "$(FAST)"
 
 # can-utils (log2asc, canplayer) for the trace compatibility test, from Debian's packages
 # when we may install them; without them that one test skips and says why.

@@ -98,3 +98,42 @@ def _no_python_can_configuration(monkeypatch):
         monkeypatch.delenv(var, raising=False)
     monkeypatch.setattr(can.util, "CONFIG_FILES", [])
     monkeypatch.setattr(can, "rc", {})
+
+
+def _is_python_child(args) -> bool:
+    """Whether a Popen argv starts this venv's Python or one of its scripts (CLI, dask, pip)."""
+    argv0 = args if isinstance(args, str | bytes | Path) else (args[0] if args else "")
+    path = Path(str(argv0.decode() if isinstance(argv0, bytes) else argv0))
+    return str(path) == sys.executable or path.parent == Path(sys.executable).parent
+
+
+@pytest.fixture(autouse=True)
+def _processes_only_where_marked(request, monkeypatch):
+    """A test that starts a Python process (the CLI, a node, dask workers, pip) or a
+    multiprocessing worker must carry ``@pytest.mark.subprocess``: the fast tier leaves
+    those out, and an unmarked one would make it slow and load-sensitive."""
+    if request.node.get_closest_marker("subprocess") is not None:
+        yield
+        return
+    import multiprocessing.process
+    import subprocess
+
+    started: list[str] = []
+    popen_init = subprocess.Popen.__init__
+    process_start = multiprocessing.process.BaseProcess.start
+
+    def counting_init(self, args, *rest, **kwargs):
+        if _is_python_child(args):
+            started.append(str(args))
+        popen_init(self, args, *rest, **kwargs)
+
+    def counting_start(self):
+        started.append(f"multiprocessing {self.name}")
+        process_start(self)
+
+    monkeypatch.setattr(subprocess.Popen, "__init__", counting_init)
+    monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", counting_start)
+    yield
+    if started:
+        pytest.fail(f"{request.node.nodeid} started a process without "
+                    f"@pytest.mark.subprocess: {started[0][:200]}", pytrace=False)

@@ -94,6 +94,7 @@ def _local(tmp_path) -> list[str]:
     return ["--interface", "skidbench-unix", "--channel", str(tmp_path / "bus")]
 
 
+@pytest.mark.subprocess
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_plant_and_controller_in_two_processes(mode, tmp_path) -> None:
     plant_trace = tmp_path / "plant.log"
@@ -141,6 +142,7 @@ def _session(tmp_path, name: str, *extra: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.subprocess
 def test_two_plants_on_one_channel_are_reported_by_the_new_plant_and_the_controller(
         tmp_path) -> None:
     """A plant started twice on one skidbench-unix channel: the controller does not fail on
@@ -182,6 +184,8 @@ def _wait_for_text(path, text: str, proc: subprocess.Popen, timeout: float = 30.
     raise AssertionError(f"no {text!r} in {path.name} in {timeout:g} s:\n{path.read_text()}")
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 def test_a_session_after_a_killed_one_gives_the_same_indexes_as_the_first(tmp_path) -> None:
     """SIGKILL of the controller mid-motion (two processes, lockstep): the drives fault on
     the watchdog (EMCY 0x8130, 0 V); the next session does not go on with that motion: it
@@ -225,6 +229,7 @@ def test_a_session_after_a_killed_one_gives_the_same_indexes_as_the_first(tmp_pa
     assert "from the start of the desired path" in held.stderr
 
 
+@pytest.mark.wallclock
 def test_realtime_run_records_jitter_and_missed_cycles(tmp_path) -> None:
     assert main(["run", "--controller", "A", "--mode", "realtime", "--quiet",
                  "--out", str(tmp_path), *SHORT]) == 0
@@ -243,6 +248,7 @@ def test_realtime_run_records_jitter_and_missed_cycles(tmp_path) -> None:
     assert 0.0 < m["bus_stats"]["bus_load"] < 0.6
 
 
+@pytest.mark.subprocess
 def test_plant_stops_cleanly_on_sigint() -> None:
     plant = subprocess.Popen(CLI + ["plant", "--bus", "udp_multicast", "--channel", _group()],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -276,6 +282,8 @@ def test_broken_dbc_is_one_line_exit_2(tmp_path, capsys) -> None:
     assert "broken.dbc" in capsys.readouterr().err
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 def test_udp_multicast_two_processes_still_work(tmp_path) -> None:
     """The other two-process choice (reachable from the network: see docs/CAN_BENCH.md)."""
     group = _group()
@@ -298,6 +306,8 @@ def test_udp_multicast_two_processes_still_work(tmp_path) -> None:
     assert m["bus_stats"]["echoes_dropped"] > 0.9 * m["bus_stats"]["frames_sent"]
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupting_a_run_stops_safely_and_keeps_everything(sig, tmp_path) -> None:
     """Ctrl-C / SIGTERM mid-run: exit 130, drives stopped, trace complete, results written."""

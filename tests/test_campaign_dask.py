@@ -18,6 +18,8 @@ from bench.campaign.engine import DaskEngine, EngineError
 from bench.campaign.execute import open_output, run_campaign, stored_campaign
 from bench.campaign.runner import SampleTask, run_task
 
+pytestmark = pytest.mark.subprocess
+
 BIN = Path(sys.executable).parent
 VARY = {"robot.mass": "uniform(45, 70)", "ground.mu_s[2]": "uniform(0.8, 1.0)"}
 

@@ -214,6 +214,7 @@ def test_socketcan_on_a_real_device() -> None:
     assert res.outcome.exit_code == 0
 
 
+@pytest.mark.subprocess
 @pytest.mark.skipif(shutil.which("log2asc") is None,
                     reason="can-utils not installed (apt-get install can-utils)")
 def test_can_utils_read_the_trace(short_scenario, tmp_path) -> None:
@@ -233,6 +234,7 @@ def test_can_utils_read_the_trace(short_scenario, tmp_path) -> None:
     assert stamps == sorted(stamps) and stamps[100] > 0.4  # 5 ms per SYNC, from zero
 
 
+@pytest.mark.subprocess
 def test_cantools_decode_reads_the_trace(short_scenario, tmp_path) -> None:
     path = tmp_path / "trace.log"
     run_on_bus(short_scenario, "A", trace_path=path)
@@ -244,6 +246,7 @@ def test_cantools_decode_reads_the_trace(short_scenario, tmp_path) -> None:
     assert "Unknown frame" not in out.stdout
 
 
+@pytest.mark.wallclock
 def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenario) -> None:
     """A drive PDO missing at the compute point that comes before the next SYNC is late:
     counted, and its value used from then on; a frame stamped after that SYNC is the new
@@ -276,6 +279,7 @@ def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenari
         drive_bus.shutdown()
 
 
+@pytest.mark.wallclock
 def test_real_time_waits_again_for_a_drive_that_missed_a_cycle(short_scenario) -> None:
     """The lockstep rule (a drive silent last cycle is not waited for) is not real time's."""
     from bench.can_run import make_controller

@@ -31,6 +31,8 @@ from canbus.interfaces import open_bus
 from firmware_model.cia402 import Cia402State
 from firmware_model.dictionary import DRIVE_EDS, SENSOR_EDS
 
+pytestmark = pytest.mark.wallclock
+
 CODEC = dbc.default_codec()
 NODES = (*dbc.DRIVE_NODES, dbc.IMU_NODE, dbc.GNSS_NODE, dbc.REFPOSE_NODE)
 _channels = itertools.count()

@@ -105,6 +105,7 @@ def test_a_value_error_deep_inside_is_internal_not_bad_input(monkeypatch, capsys
     assert "internal error: ValueError" in capsys.readouterr().err
 
 
+@pytest.mark.subprocess
 def test_debug_traceback_in_a_subprocess() -> None:
     out = subprocess.run(CLI + ["replay", "/nonexistent/t.log", "--out", "/tmp/x"],
                          capture_output=True, text=True, timeout=120)

@@ -269,6 +269,8 @@ def _no_drawing(monkeypatch) -> None:
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", save)
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 @pytest.mark.parametrize("index", range(len(EXAMPLES)),
                          ids=[ex.label[:90] for ex in EXAMPLES])
 def test_the_documented_command_runs(index, workdirs, tmp_path_factory, monkeypatch,

@@ -94,6 +94,7 @@ def _writable_dir(path: Path) -> Path:
     return path
 
 
+@pytest.mark.subprocess
 @pytest.mark.slow
 def test_read_only_install_compiles_once_into_the_user_cache(site, tmp_path) -> None:
     cache = _writable_dir(tmp_path / "home")
@@ -115,6 +116,7 @@ def test_read_only_install_compiles_once_into_the_user_cache(site, tmp_path) -> 
     assert vx2 == vx
 
 
+@pytest.mark.subprocess
 def test_no_writable_cache_still_runs(site, tmp_path) -> None:
     """Nowhere to write: compiled in memory, with a warning; same numbers."""
     cache = tmp_path / "nocache"
@@ -137,6 +139,7 @@ def test_cache_directory_follows_the_sources(monkeypatch) -> None:
     assert jit.cache_dir().parent == Path("/somewhere/skidbench")
 
 
+@pytest.mark.wallclock
 def test_compile_notice_one_line_only_when_compiling() -> None:
     import io
     import time

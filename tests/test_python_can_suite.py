@@ -24,6 +24,8 @@ from pathlib import Path
 import can
 import pytest
 
+pytestmark = pytest.mark.subprocess
+
 VERSION = can.__version__
 SUITE = ("back2back_test.py", "notifier_test.py", "simplecyclic_test.py",
          "contextmanager_test.py", "test_bus.py", "test_message_filtering.py",

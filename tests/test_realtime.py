@@ -28,6 +28,7 @@ def tiny():
     return load_scenario(overrides=TINY)
 
 
+@pytest.mark.wallclock
 def test_sync_clock_keeps_the_absolute_schedule_and_counts_what_it_missed() -> None:
     sent: list[tuple[int, float]] = []
     seen: list[int] = []
@@ -95,6 +96,7 @@ def _delay(names: set[str], seconds: float, drop_cycle: int | None = None):
     return setup
 
 
+@pytest.mark.wallclock
 def test_real_time_waits_for_a_drive_whose_frames_trickle_in_after_it_missed_one(tiny) -> None:
     """Drive 2's PDOs come 1 ms after the others and miss one cycle: the next cycles wait
     for them again (they used to be given up for good: ~25 % of the PDOs late)."""
@@ -122,6 +124,7 @@ def _drop(names: set[str]):
     return setup
 
 
+@pytest.mark.wallclock
 def test_missing_frames_above_one_percent_warn_once_and_mark_the_run_degraded(
         tmp_path, monkeypatch, capsys) -> None:
     """Drive 3's TPDO2 never comes: 1 due PDO in 8 missing, one warning line.
@@ -202,6 +205,7 @@ def _stall_robot_answers(first: int, count: int):
     return setup, state
 
 
+@pytest.mark.wallclock
 def test_a_robot_answer_received_all_at_once_after_a_stall_counts_whole(tiny) -> None:
     """Three SYNCs in a row answered after the compute point, all frames at once (the loop
     was held): every drive's PDOs are in the controller's queue when it computes. They used
@@ -215,6 +219,7 @@ def test_a_robot_answer_received_all_at_once_after_a_stall_counts_whole(tiny) ->
     assert state["heard"] == [[0, 0, 0, 0]] * 3  # every drive heard in the stalled cycles
 
 
+@pytest.mark.wallclock
 def test_a_cycle_whose_loop_came_after_its_compute_point_still_hears_the_robot(tiny) -> None:
     """The loop is held 4.5 ms after SYNC, past the last moment the cycle collects
     (0.9 Ts): the in-process robot, held with it, has not answered yet. The cycle still

@@ -179,6 +179,8 @@ def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
 
 
 # ------------------------------------------------------------------ lockstep signals
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_stops_a_lockstep_run_between_cycles(sig, tmp_path) -> None:
     """A 131 s lockstep manoeuvre (about 4 s of wall time) signalled early: it stops at
@@ -255,6 +257,8 @@ def _signal_with_workers(argv: list[str], out: Path, sig: int, ready, code: int 
     return err, workers
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_to_the_fault_matrix_stops_its_workers_and_keeps_what_finished(
         sig, tmp_path) -> None:
@@ -271,6 +275,7 @@ def test_a_signal_to_the_fault_matrix_stops_its_workers_and_keeps_what_finished(
     assert not (out / "report.md").exists()
 
 
+@pytest.mark.subprocess
 def test_the_fault_matrix_workers_die_with_a_killed_parent(tmp_path) -> None:
     out = tmp_path / "m"
     _signal_with_workers(["faults", "--controllers", "ABCD", "--faults", "node_silent",
@@ -278,6 +283,7 @@ def test_the_fault_matrix_workers_die_with_a_killed_parent(tmp_path) -> None:
                          lambda: any(out.glob("runs/*/trace.log")), code=-signal.SIGKILL)
 
 
+@pytest.mark.subprocess
 def test_sigterm_to_a_campaign_stops_its_dask_workers(tmp_path) -> None:
     out = tmp_path / "mc"
     short = [a for kv in MATRIX_MOTION for a in ("--set", kv)]
@@ -304,6 +310,8 @@ def test_a_sweep_above_its_bound_is_refused(tmp_path, capsys) -> None:
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 def test_an_interrupted_sweep_keeps_its_runs_and_resumes(tmp_path, monkeypatch,
                                                          capsys) -> None:
     """SIGINT mid-sweep: exit 130, one line, the finished runs in sweep.json (complete:

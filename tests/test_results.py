@@ -140,6 +140,8 @@ def test_a_write_that_fails_leaves_the_earlier_file(tmp_path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json", "timeseries.csv"]
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 def test_a_killed_run_leaves_the_earlier_run_whole_and_its_own_trace_partial(tmp_path) -> None:
     """SIGKILL mid-run: the earlier metrics.json and trace.log as they were, the new trace
     under its partial name."""

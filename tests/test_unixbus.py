@@ -76,6 +76,7 @@ def test_receive_own_messages_and_filters(chan) -> None:
         b.shutdown()
 
 
+@pytest.mark.subprocess
 def test_a_bus_in_another_process_and_a_dead_one(chan) -> None:
     """Frames cross processes; the socket of a killed process is cleaned up by the next bus."""
     stale = os.path.join(chan, "99999999.1.sock")
@@ -191,6 +192,7 @@ def test_a_logged_trace_reads_back_in_python_can_cantools_and_the_bench(tmp_path
         [0x200, 0x201, 0x202]
 
 
+@pytest.mark.wallclock
 def test_an_own_echo_reaches_a_recv_blocked_in_another_thread(chan) -> None:
     bus = UnixBus(chan, receive_own_messages=True)
     got: list[can.Message | None] = []
