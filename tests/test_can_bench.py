@@ -43,6 +43,7 @@ def short_scenario():
     return load_scenario(overrides=SHORT)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("letter", ["A", "B", "C", "D"])
 def test_lockstep_bus_run_equals_direct_loop_within_quantisation(letter, scenario) -> None:
     direct = run_direct(scenario, letter)

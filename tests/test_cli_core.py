@@ -36,6 +36,7 @@ def test_openloop_writes_timeseries_and_ledger(tmp_path, capsys) -> None:
     assert "ledger residual" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_run_writes_metrics_with_the_contract_keys(tmp_path) -> None:
     assert main(["run", "--controller", "b", "--out", str(tmp_path), "--quiet"]) == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
@@ -44,6 +45,7 @@ def test_run_writes_metrics_with_the_contract_keys(tmp_path) -> None:
     assert (tmp_path / "timeseries.csv").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_compare_writes_all_four_and_prints_table(tmp_path, capsys) -> None:
     assert main(["compare", "--out", str(tmp_path), "--quiet", "--trace", "trace.asc"]) == 0
     m = json.loads((tmp_path / "metrics.json").read_text())

@@ -354,6 +354,7 @@ def closed_loop(scenario):
     return {c: evaluate(scenario, c) for c in "ABCD"}
 
 
+@pytest.mark.slow
 def test_accuracy_on_the_paper_manoeuvre(closed_loop) -> None:
     for c, (_, s) in closed_loop.items():
         assert s["finite"], c
@@ -365,6 +366,7 @@ def test_accuracy_on_the_paper_manoeuvre(closed_loop) -> None:
         assert s["counters"]["gnss_rejected"] <= 2  # false alarms of a 1e-4 gate
 
 
+@pytest.mark.slow
 def test_slip_compensation_keeps_its_advantage_with_the_ekf(closed_loop) -> None:
     ep = {c: r.metrics["e_p_max"] for c, (r, _) in closed_loop.items()}
     for good in "BD":
@@ -372,6 +374,7 @@ def test_slip_compensation_keeps_its_advantage_with_the_ekf(closed_loop) -> None
             assert ep[good] < 0.5 * ep[bad], ep
 
 
+@pytest.mark.slow
 def test_closed_loop_is_deterministic_for_a_seed(scenario, closed_loop) -> None:
     from bench.ekf_accuracy import evaluate
 
@@ -387,6 +390,7 @@ def test_closed_loop_is_deterministic_for_a_seed(scenario, closed_loop) -> None:
     assert not np.array_equal(ra["vx_hat"], rc["vx_hat"])
 
 
+@pytest.mark.slow
 def test_closed_loop_with_latency_dropout_and_outlier(scenario, closed_loop) -> None:
     """The default manoeuvre with 100 ms GNSS latency, a 2 s outage and a 5 m jump."""
     from bench.ekf_accuracy import evaluate

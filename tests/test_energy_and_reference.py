@@ -25,6 +25,7 @@ def check_ledger(ledger: dict[str, float]) -> None:
         assert ledger[loss] > 0
 
 
+@pytest.mark.slow
 def test_ledger_closes_on_the_paper_manoeuvre(scenario) -> None:
     res = run_direct(scenario, "D")
     check_ledger(res.energy_ledger)

@@ -20,6 +20,7 @@ def ekf_runs():
     return {c: run_on_bus(sc, c, estimator=make_estimator(sc, "ekf")) for c in "ABCD"}
 
 
+@pytest.mark.slow
 def test_ekf_accuracy_over_the_bus(ekf_runs) -> None:
     for letter, run in ekf_runs.items():
         est = run.metrics["estimator"]
@@ -30,6 +31,7 @@ def test_ekf_accuracy_over_the_bus(ekf_runs) -> None:
         assert est["nees_in_bounds"] >= 0.9, letter
 
 
+@pytest.mark.slow
 def test_slip_compensation_keeps_its_advantage_with_the_ekf(ekf_runs) -> None:
     e = {c: r.metrics["e_p_max"] for c, r in ekf_runs.items()}
     for good in "BD":
@@ -37,6 +39,7 @@ def test_slip_compensation_keeps_its_advantage_with_the_ekf(ekf_runs) -> None:
             assert e[good] < 0.5 * e[bad], e
 
 
+@pytest.mark.slow
 def test_ekf_sees_no_truth(ekf_runs, short_overrides) -> None:
     """The reference frames are on the bus, but the EKF never reads them."""
     sc = load_scenario(overrides=short_overrides)

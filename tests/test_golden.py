@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow
+
 MAKE_GOLDEN = Path(__file__).resolve().parent / "golden" / "make_golden.py"
 
 
