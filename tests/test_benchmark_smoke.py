@@ -73,6 +73,8 @@ def _positive(d: dict, *keys: str) -> None:
         assert math.isfinite(d[k]) and d[k] > 0, (k, d[k])
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_whole_benchmark_on_a_tiny_workload(speed, tmp_path, capsys) -> None:
     out = tmp_path / "speed.json"
     argv = ["--quick", "--realtime-seconds", "0.5", "--plant-steps", "20", "--repeat", "1",
@@ -143,6 +145,8 @@ def test_bad_options_exit_2(speed, capsys) -> None:
     assert err.count("speed.py: error:") == 2
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 def test_realtime_benchmark_prints_its_figures_and_the_load(load_script, capsys) -> None:
     mod = load_script(SPEED_PY.parent / "realtime.py")
     assert mod.main(["--seconds", "0.5", "--variants", "default"]) == 0

@@ -64,6 +64,7 @@ def wilson_by_hand(k: int, n: int) -> tuple[float, float]:
     return centre - half, centre + half
 
 
+@pytest.mark.slow
 def test_campaign_writes_rows_summary_and_report(tmp_path, monkeypatch, capsys) -> None:
     """6 samples x A-D: one sample infeasible by design, one run made to fail; interrupted
     after 3 samples and completed by --resume."""

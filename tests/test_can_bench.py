@@ -81,6 +81,7 @@ def test_trace_is_complete_readable_and_decodes(short_scenario, tmp_path) -> Non
     assert any(n == "RPDO1_1" and s["Controlword"] == 0 for n, s in tail)
 
 
+@pytest.mark.slow
 def test_two_lockstep_runs_give_byte_identical_traces(short_scenario, tmp_path) -> None:
     a, b = tmp_path / "a.log", tmp_path / "b.log"
     run_on_bus(short_scenario, "D", trace_path=a)

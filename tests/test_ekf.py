@@ -180,6 +180,7 @@ def test_controllers_import_no_bench_or_firmware() -> None:
 
 
 # ----------------------------------------------------------------------------- consistency
+@pytest.mark.slow
 def test_consistency_on_synthetic_data() -> None:
     """Monte-Carlo NEES of (v_x, v_y, Omega, X, Y, psi) inside its chi-square band."""
     runs = [synthetic(T=8.0, seed=s) for s in range(8)]
@@ -195,6 +196,7 @@ def test_consistency_on_synthetic_data() -> None:
     assert np.median([np.mean(r.arrays()[3] <= b) for r in runs]) >= 0.9
 
 
+@pytest.mark.slow
 def test_gyro_bias_estimation_converges() -> None:
     for seed in (1, 2, 3):
         run = synthetic(T=20.0, seed=seed, ekf_changes={"zupt_wheel_speed": 0.0})
@@ -219,6 +221,7 @@ def test_standstill_update_finds_the_gyro_bias_at_rest() -> None:
 
 
 # ----------------------------------------------------------------------------- GNSS events
+@pytest.mark.slow
 def test_gnss_dropout_grows_covariance_and_recovers() -> None:
     gnss = GnssConfig(lever_x=LEVER[0], lever_y=LEVER[1], dropouts=((6.0, 12.0),))
     run = synthetic(T=16.0, seed=5, gnss=gnss)
@@ -243,6 +246,7 @@ def test_gnss_dropout_grows_covariance_and_recovers() -> None:
     assert np.all(np.isfinite(err))
 
 
+@pytest.mark.slow
 def test_outlier_is_gated() -> None:
     gnss = GnssConfig(lever_x=LEVER[0], lever_y=LEVER[1], outliers=((5.0, 5.0, 0.0),))
     run = synthetic(T=7.0, seed=6, gnss=gnss)
@@ -260,6 +264,7 @@ def test_outlier_is_gated() -> None:
     assert np.max(np.hypot(err2[:, 3], err2[:, 4])) > 0.2
 
 
+@pytest.mark.slow
 def test_gate_reopens_after_a_persistent_jump() -> None:
     jumps = tuple((4.0 + 0.1 * k, 1.0, 0.0) for k in range(40))  # antenna "moves" 1 m
     gnss = GnssConfig(lever_x=LEVER[0], lever_y=LEVER[1], outliers=jumps)
@@ -273,6 +278,7 @@ def test_gate_reopens_after_a_persistent_jump() -> None:
     assert err[i, 3] == pytest.approx(1.0, abs=0.1)
 
 
+@pytest.mark.slow
 def test_latency_is_compensated() -> None:
     gnss = GnssConfig(lever_x=LEVER[0], lever_y=LEVER[1], latency=0.1)
     aware = synthetic(T=8.0, seed=8, gnss=gnss, start_from_prior=False)

@@ -21,6 +21,8 @@ from bench.ekf_accuracy import probed_run
 from bench.estimator_scoring import COMPONENTS, chi2_bound, consistency
 from bench.scenario import load_scenario
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 # Its own 2.9 s manoeuvre, not conftest.SHORT_MOTION: the consistency statistics below
 # (bands over SEEDS, MIN_SHARE) are of runs on this one.

@@ -12,7 +12,10 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, example, given, settings
+
+pytestmark = pytest.mark.slow
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz_cli.py"
 _spec = importlib.util.spec_from_file_location("skidbench_script_fuzz_cli", _PATH)

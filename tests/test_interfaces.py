@@ -306,6 +306,7 @@ def test_in_process_receive_own_filters_order_and_shutdown() -> None:
         a.send(can.Message(arbitration_id=1))
 
 
+@pytest.mark.wallclock
 def test_in_process_recv_waits_and_wakes_on_a_send_from_a_thread() -> None:
     a, b = InProcessBus("threads"), InProcessBus("threads")
     try:

@@ -88,6 +88,7 @@ def short_runs() -> tuple[dict, dict, list, dict]:
 
 
 # ------------------------------------------------------------------ plots
+@pytest.mark.slow
 def test_each_plot_writes_valid_png(tmp_path: Path) -> None:
     runs = {"A": synthetic(controller=1.3), "B": synthetic(controller=1.0)}
     metrics = {n: quality_indexes(c) for n, c in runs.items()}
@@ -101,6 +102,7 @@ def test_each_plot_writes_valid_png(tmp_path: Path) -> None:
     assert plt.get_fignums() == []  # every figure closed
 
 
+@pytest.mark.slow
 def test_missing_columns_do_not_crash(tmp_path: Path) -> None:
     cols = synthetic()
     for c in [f"Fz{j}" for j in range(1, 5)] + ["sx2", "vx_hat", "Omega_d", "X_d", "Y_d"]:
@@ -191,6 +193,7 @@ def test_findings_name_the_best() -> None:
 
 
 # ------------------------------------------------------------------ report
+@pytest.mark.slow
 def test_report_files_and_content(tmp_path: Path, short_runs) -> None:
     metrics, runs, phases, meta = short_runs
     paths = write_report(tmp_path, metrics, runs, phases, meta)
@@ -230,6 +233,7 @@ def test_report_files_and_content(tmp_path: Path, short_runs) -> None:
     assert paths["table_csv"].read_text() == format_csv(metrics)
 
 
+@pytest.mark.slow
 def test_report_tolerates_partial_input(tmp_path: Path) -> None:
     cols = synthetic()
     for c in ("Fz1", "Fz2", "Fz3", "Fz4", "vx_hat", "Omega_hat",

@@ -151,6 +151,7 @@ def _flooded_port(n: int):
     return port, held
 
 
+@pytest.mark.slow
 def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
     """10x the random frames: the per-ID statistics, their metrics.json entry and the
     memory the port holds stay bounded (top IDs plus others), every frame still counted."""

@@ -54,6 +54,7 @@ def _peak(path: Path, sc) -> int:
         tracemalloc.stop()
 
 
+@pytest.mark.slow
 def test_replay_memory_does_not_grow_with_the_file(tmp_path, trace, sc) -> None:
     lines = trace.read_text().splitlines()[:6000]  # ~300 control cycles
     small = tmp_path / "small.log"

@@ -162,6 +162,7 @@ async def _stop(node, task, bus) -> None:
     bus.shutdown()
 
 
+@pytest.mark.wallclock
 async def test_lockstep_watchdog_faults_the_drives_of_a_dead_controller(scenario) -> None:
     """No SYNC for the watchdog's wall seconds while enabled: EMCY 0x8130 from every drive,
     0 V, Fault; simulated time stood still, so only the wall clock could tell."""
@@ -182,6 +183,7 @@ async def test_lockstep_watchdog_faults_the_drives_of_a_dead_controller(scenario
         await _stop(node, task, bus)
 
 
+@pytest.mark.wallclock
 async def test_lockstep_watchdog_stays_quiet_while_sync_comes(scenario) -> None:
     node, task, bus = await _robot_with("sv-watchdog-ok", scenario, RobotOptions(watchdog=0.2),
                                         realtime=False)
@@ -201,6 +203,7 @@ async def test_lockstep_watchdog_stays_quiet_while_sync_comes(scenario) -> None:
         await _stop(node, task, bus)
 
 
+@pytest.mark.wallclock
 @pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
 async def test_rpdo_timeout_in_both_time_models(realtime, scenario) -> None:
     """SYNC and heartbeat go on but no command comes: EMCY 0x8250 after 10 SYNCs, 0 V."""
@@ -221,6 +224,7 @@ async def test_rpdo_timeout_in_both_time_models(realtime, scenario) -> None:
         await _stop(node, task, bus)
 
 
+@pytest.mark.wallclock
 async def test_realtime_heartbeat_consumer_faults_the_drives_and_the_plant_runs_on(
         scenario) -> None:
     node, task, bus = await _robot_with("sv-hb-rt", scenario, RobotOptions(), realtime=True)
@@ -269,6 +273,7 @@ def _mute_robot_after(cycle: int):
     return setup, state
 
 
+@pytest.mark.wallclock
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_plant_loss_stops_commanding_motion_within_three_sync_periods(mode, tiny,
                                                                       tmp_path) -> None:

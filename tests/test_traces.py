@@ -169,6 +169,7 @@ def test_mf4_replays_to_the_same_indexes(sc, log_run, tmp_path) -> None:
     _same_indexes(replay(path, sc), log_run[2])
 
 
+@pytest.mark.wallclock
 def test_trace_writer_flushes_text_within_50_ms_and_closes_twice(tmp_path) -> None:
     from canbus.trace import FLUSH_INTERVAL
 
