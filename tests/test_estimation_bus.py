@@ -52,6 +52,7 @@ def test_ekf_sees_no_truth(ekf_runs, short_overrides) -> None:
     assert with_ref.metrics["e_p_max"] == pytest.approx(without.metrics["e_p_max"], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_estimator_choice(tmp_path, short_cli_sets) -> None:
     sc = load_scenario()
     assert isinstance(make_estimator(sc, "ekf"), EkfEstimator)

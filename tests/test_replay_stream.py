@@ -206,6 +206,7 @@ def test_a_gz_cut_in_half_is_a_damaged_file(tmp_path, sc, trace) -> None:
     assert any("before the manoeuvre" in r for r in m["reasons"]), m["reasons"]
 
 
+@pytest.mark.slow
 def test_replay_speed_benchmark_reports_its_figures(load_script, lines, tmp_path, capsys
                                                    ) -> None:
     script = load_script(Path(__file__).resolve().parents[1] / "benchmarks" / "replay_speed.py")

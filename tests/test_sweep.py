@@ -16,6 +16,7 @@ from bench.scenario import ScenarioError
 SHORT = as_cli_sets(SHORT_MOTION)
 
 
+@pytest.mark.slow
 def test_sweep_writes_csv_json_and_figure(tmp_path, capsys) -> None:
     assert main(["sweep", "--param", "motion.v_d", "--values", "0.3", "0.6",
                  "--controllers", "AB", "--direct", "--estimator", "ideal", "--quiet",
@@ -43,6 +44,7 @@ def test_every_value_is_validated_before_running() -> None:
         sw.plan("robot.mass", ["50"], "AZ", None, [])
 
 
+@pytest.mark.slow
 def test_an_infeasible_value_is_reported_not_fatal(tmp_path, capsys) -> None:
     code = main(["sweep", "--param", "motion.L1", "--values", "0.8", "0.1", "--controllers", "A",
                  "--direct", "--estimator", "ideal", "--quiet", "--out", str(tmp_path),
