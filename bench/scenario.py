@@ -18,8 +18,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from bench.faults.spec import FaultError, FaultSpec, parse_tables
-from bench.terrain import (
+from skidbench.bench.faults.spec import FaultError, FaultSpec, parse_tables
+from skidbench.bench.terrain import (
     PATCH_KEYS,
     PATCH_PROPERTIES,
     RECTANGLE_KEYS,
@@ -29,7 +29,7 @@ from bench.terrain import (
     rectangle_vertices,
     surface_table,
 )
-from controllers.config import ControlConfig, DriveModel, Gains, Geometry, MotionSpec
+from skidbench.controllers.config import ControlConfig, DriveModel, Gains, Geometry, MotionSpec
 
 DEFAULT_SCENARIO = "default.toml"
 
@@ -101,6 +101,9 @@ class Ground:
     patches: tuple[GroundPatch, ...] = _p(
         "-", "[[ground.patches]]: ground properties by position, later patches over earlier "
         "ones (docs/TERRAIN.md)")
+    spin_model: str = _p("-", '"paper": mu_k Fz rho sgn(Omega) on top of the sliding forces '
+                         '(the reproduction); "shared": the moment falls as the patch slides '
+                         "translationally (docs/MODEL_NOTES.md)")
 
 
 @dataclass(frozen=True)
@@ -186,7 +189,7 @@ class ImuSection:
 
     def config(self, Ts: float):
         """The firmware model's ImuConfig, sampled at the control rate."""
-        from firmware_model.imu import ImuConfig
+        from skidbench.firmware_model.imu import ImuConfig
 
         return ImuConfig(mount_x=self.mount_x, mount_y=self.mount_y, rate_hz=1.0 / Ts,
                          gyro_noise_density=self.gyro_noise_density,
@@ -213,7 +216,7 @@ class GnssSection:
 
     def config(self):
         """The firmware model's GnssConfig."""
-        from firmware_model.gnss import GnssConfig
+        from skidbench.firmware_model.gnss import GnssConfig
 
         return GnssConfig(rate_hz=self.rate_hz, lever_x=self.lever_x, lever_y=self.lever_y,
                           vel_sigma=self.vel_sigma, pos_sigma=self.pos_sigma,
@@ -230,6 +233,52 @@ class Sim:
                        positive=True)
 
 
+B = "belief: the controllers' model; default the nominal [drives]/[robot] value"
+
+
+@dataclass(frozen=True)
+class ControllerModel:
+    """What the controllers believe about the robot (docs/MODEL.md, "What the controllers
+    believe"): the drive model of C/D's inverse model and A-D's gain mapping and clamps,
+    and the geometry of the inverse kinematics and the slip estimate. The plant uses
+    [drives]/[robot], the controllers only this; campaigns and sweeps vary the truth, this
+    stays nominal unless a controller_model.* key is varied."""
+
+    R_a: float = _p("ohm", B, positive=True)
+    L_a: float = _p("H", B, positive=True)
+    k_m: float = _p("N m/A", B, positive=True)
+    k_e: float = _p("V s/rad", B, positive=True)
+    J_rotor: float = _p("kg m^2", f"{B}; kept for completeness, no law A-D uses it",
+                        nonneg=True)
+    n: float = _p("-", f"{B}; also the node's motor-rpm to wheel-speed conversion",
+                  positive=True)
+    eta: float = _p("-", B, positive=True, at_most=1.0)
+    U_max: float = _p("V", f"{B}; A/B's voltage clamp and C/D's saturation", positive=True)
+    I_max: float = _p("A", f"{B}; C/D's torque and current clip", positive=True)
+    wheel_radius: float = _p("m", B, positive=True)
+    track: float = _p("m", B, positive=True)
+    axle_distance: float = _p("m", B, positive=True)
+
+    @property
+    def drive(self) -> DriveModel:
+        """The believed drive unit, as the controllers take it."""
+        return DriveModel(R_a=self.R_a, L_a=self.L_a, k_m=self.k_m, k_e=self.k_e, n=self.n,
+                          eta=self.eta, U_max=self.U_max, I_max=self.I_max)
+
+    @property
+    def geometry(self) -> Geometry:
+        """The believed wheel layout."""
+        return Geometry(L=self.axle_distance, W=self.track, r=self.wheel_radius)
+
+
+BELIEF_SOURCES: dict[str, tuple[str, str]] = {
+    **{k: ("drives", k) for k in ("R_a", "L_a", "k_m", "k_e", "J_rotor", "n", "eta", "U_max",
+                                  "I_max")},
+    **{k: ("robot", k) for k in ("wheel_radius", "track", "axle_distance")},
+}
+"""Each [controller_model] key and the nominal (section, key) it defaults to."""
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One complete bench configuration."""
@@ -243,6 +292,8 @@ class Scenario:
     imu: ImuSection
     gnss: GnssSection
     sim: Sim
+    controller_model: ControllerModel
+    """[controller_model]: what the controllers believe (the plant uses the truth)."""
     faults: tuple[FaultSpec, ...] = ()
     """[[faults]]: faults injected into bus runs (bench.faults; docs/FAULTS.md)."""
 
@@ -268,12 +319,15 @@ class Scenario:
 SECTIONS: dict[str, type] = {
     "robot": Robot, "ground": Ground, "drives": Drives, "motion": Motion,
     "control": Control, "imu": ImuSection, "gnss": GnssSection, "sim": Sim,
+    "controller_model": ControllerModel,
 }
 PER_WHEEL = {("ground", "mu_s"), ("ground", "mu_k")}
 PATCHES = ("ground", "patches")
 """The list of ground patches (tables; indexed from 0 in overrides: ground.patches[0].mu_s)."""
 EVENT_LISTS = {("gnss", "dropouts"): 2, ("gnss", "outliers"): 3}  # key -> numbers per event
 INTEGER_KEYS = {("drives", "encoder_increments"), ("sim", "substeps")}
+CHOICE_KEYS = {("ground", "spin_model"): ("paper", "shared")}
+"""Keys that take one of a few words."""
 _ELEMENT = re.compile(r"^(\w+)\[(\d+)\]$")
 
 
@@ -316,6 +370,12 @@ def _build_section(name: str, cls: type, raw: Any) -> Any:
         if fname not in raw:
             raise ScenarioError(f"missing key {key}")
         value = raw[fname]
+        if (name, fname) in CHOICE_KEYS:
+            choices = CHOICE_KEYS[(name, fname)]
+            if value not in choices:
+                raise ScenarioError(f"{key} must be one of {', '.join(choices)}, got {value!r}")
+            values[fname] = value
+            continue
         if (name, fname) in EVENT_LISTS:
             width = EVENT_LISTS[(name, fname)]
             if not isinstance(value, list) or not all(
@@ -479,7 +539,7 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
 
 def default_raw() -> dict[str, Any]:
     """The shipped default scenario as a nested dict."""
-    text = resources.files("bench").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
+    text = resources.files("skidbench.bench").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
     return tomllib.loads(text)
 
 
@@ -570,7 +630,7 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] | None = 
 
 def shipped_scenarios() -> list[str]:
     """The names of the scenario files shipped with skidbench (bench/scenarios)."""
-    return sorted(f.name for f in resources.files("bench").joinpath("scenarios").iterdir()
+    return sorted(f.name for f in resources.files("skidbench.bench").joinpath("scenarios").iterdir()
                   if f.name.endswith(".toml"))
 
 
@@ -582,7 +642,7 @@ def resolve_scenario(path: str | Path) -> Path:
         return p
     for name in (p.name, f"{p.name}.toml"):
         if name in shipped_scenarios():
-            return Path(str(resources.files("bench").joinpath("scenarios", name)))
+            return Path(str(resources.files("skidbench.bench").joinpath("scenarios", name)))
     return p
 
 
@@ -659,7 +719,9 @@ def parse_toml_text(text: str, what: str) -> dict[str, Any]:
 def load_raw(path: str | Path | None = None) -> dict[str, Any]:
     """The shipped defaults with a scenario file's keys merged over them (not validated).
 
-    ``path`` may name a shipped scenario (:func:`resolve_scenario`).
+    ``path`` may name a shipped scenario (:func:`resolve_scenario`). The file's [drives]
+    and [robot] values are also the controllers' belief where its [controller_model]
+    does not say otherwise.
     """
     raw = default_raw()
     if path is not None:
@@ -670,7 +732,24 @@ def load_raw(path: str | Path | None = None) -> dict[str, Any]:
                 raw[key] = {**raw[key], **value}
             else:
                 raw[key] = value
+        _nominal_belief(raw, user)
     return raw
+
+
+def _nominal_belief(raw: dict[str, Any], user: dict[str, Any]) -> None:
+    """The file's own [drives]/[robot] values are its nominal ones: a [controller_model] key
+    the file does not give takes them (overrides applied later change the truth only)."""
+    belief = raw.get("controller_model")
+    if not isinstance(belief, dict):
+        return
+    given = user.get("controller_model")
+    given = given if isinstance(given, dict) else {}
+    belief = dict(belief)
+    for key, (section, source) in BELIEF_SOURCES.items():
+        table = user.get(section)
+        if key not in given and isinstance(table, dict) and source in table:
+            belief[key] = table[source]
+    raw["controller_model"] = belief
 
 
 def parameter_table() -> str:

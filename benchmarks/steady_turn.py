@@ -13,7 +13,8 @@ fixed one: it goes to zero in place. For each radius the table gives:
 
 - the voltages, the steady yaw rate and speed, x_ICR = -v_y/Omega (how far
   ahead of A the turn centre lies);
-- the driving torque of each side (sum of its two wheels, eta n k_m i) and
+- the driving torque of each side (sum of its two wheels, the gear's output:
+  eta n k_m i motoring, n k_m i/eta back-driven) and
   their ratio outer/inner (negative: the inner side brakes);
 - the slip of each side: the mean slip ratio lambda and slip velocity
   s_x = v_ix - r omega of its two wheels;
@@ -41,9 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import brentq
-
-from bench.plant.plant import Plant
-from bench.scenario import Scenario, ScenarioError, load_scenario
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.scenario import Scenario, ScenarioError, load_scenario
 
 LEFT, RIGHT = (0, 2), (1, 3)
 """Wheel indices of the left (1 FL, 3 RL) and right (2 FR, 4 RR) sides."""

@@ -13,8 +13,7 @@ from pathlib import Path
 from types import ModuleType
 
 import pytest
-
-from bench.scenario import Scenario, load_scenario
+from skidbench.bench.scenario import Scenario, load_scenario
 
 SHORT_MOTION: tuple[str, ...] = ("motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0",
                                  "motion.phi=1.0", "motion.settle_time=0.2")
@@ -82,7 +81,7 @@ def compiled_kernel() -> None:
     On a cold cache the first compile takes several seconds; a plant subprocess
     that had to do it would miss the start-up time some bus tests allow it.
     """
-    from bench.plant.plant import ensure_compiled
+    from skidbench.bench.plant.plant import ensure_compiled
 
     ensure_compiled()
 

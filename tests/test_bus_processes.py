@@ -15,12 +15,11 @@ import time
 import can
 import pytest
 from conftest import SHORT_MOTION, as_cli_sets
-
-from bench.cli import main
-from bench.metrics import INDEX_KEYS
+from skidbench.bench.cli import main
+from skidbench.bench.metrics import INDEX_KEYS
 
 SHORT = as_cli_sets(SHORT_MOTION)
-CLI = [sys.executable, "-m", "bench.cli"]
+CLI = [sys.executable, "-m", "skidbench.bench.cli"]
 
 
 def _wait_ready(plant: subprocess.Popen, timeout: float = 120.0) -> str:

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 from conftest import SHORT_MOTION
-
-from bench.can_run import run_on_bus
-from bench.scenario import load_scenario
-from bench.simulate import run_direct
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.scenario import load_scenario
+from skidbench.bench.simulate import run_direct
 
 SHORT = list(SHORT_MOTION)
 

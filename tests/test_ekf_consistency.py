@@ -16,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from bench.ekf_accuracy import probed_run
-from bench.estimator_scoring import COMPONENTS, chi2_bound, consistency
-from bench.scenario import load_scenario
+from skidbench.bench.ekf_accuracy import probed_run
+from skidbench.bench.estimator_scoring import COMPONENTS, chi2_bound, consistency
+from skidbench.bench.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
 

@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from bench.can_run import run_on_bus
-from bench.cli import main
-from bench.estimator_choice import make_estimator
-from bench.scenario import load_scenario
-from controllers.ekf import EkfEstimator
-from controllers.estimator import IdealEstimator
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.cli import main
+from skidbench.bench.estimator_choice import make_estimator
+from skidbench.bench.scenario import load_scenario
+from skidbench.controllers.ekf import EkfEstimator
+from skidbench.controllers.estimator import IdealEstimator
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +42,7 @@ def test_slip_compensation_keeps_its_advantage_with_the_ekf(ekf_runs) -> None:
 def test_ekf_sees_no_truth(ekf_runs, short_overrides) -> None:
     """The reference frames are on the bus, but the EKF never reads them."""
     sc = load_scenario(overrides=short_overrides)
-    from bench.robot import RobotOptions
+    from skidbench.bench.robot import RobotOptions
 
     with_ref = run_on_bus(sc, "B", estimator=make_estimator(sc, "ekf"))
     without = run_on_bus(sc, "B", estimator=make_estimator(sc, "ekf"),

@@ -9,9 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from firmware_model.gnss import Gnss, GnssConfig, antenna_truth
-from firmware_model.imu import (
+from skidbench.firmware_model.gnss import Gnss, GnssConfig, antenna_truth
+from skidbench.firmware_model.imu import (
     DEG,
     MICRO_G,
     Imu,
@@ -226,8 +225,8 @@ def test_gnss_reproducible_for_a_seed() -> None:
 
 # ----------------------------------------------------------------------------- in the loop
 def test_simulated_sensors_in_the_direct_loop(scenario) -> None:
-    from bench.sensors import SimulatedSensors
-    from bench.simulate import run_direct
+    from skidbench.bench.sensors import SimulatedSensors
+    from skidbench.bench.simulate import run_direct
 
     sc = replace(scenario, motion=replace(scenario.motion, L1=0.5, L2=0.5, settle_time=0.2))
 
@@ -260,7 +259,8 @@ def test_firmware_model_imports_neither_bench_nor_controllers() -> None:
         tree = ast.parse((ROOT / "firmware_model" / name).read_text())
         mods = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
         mods |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-        assert not any(m.split(".")[0] in ("bench", "controllers") for m in mods), name
+        assert not any(m.split(".")[:2] in (["skidbench", "bench"], ["skidbench", "controllers"])
+                       or m.split(".")[0] in ("bench", "controllers") for m in mods), name
 
 
 def test_units_helpers() -> None:
@@ -318,7 +318,7 @@ def test_imu_samples_are_the_numpy_models_bit_for_bit(cfg: ImuConfig) -> None:
 
 
 def test_quantise_is_numpy_rint() -> None:
-    from firmware_model.imu import quantise
+    from skidbench.firmware_model.imu import quantise
 
     values = [-0.0, 0.0, -0.3, 0.3, 2.5, -2.5, 3.5, -1e-300, 1e300, math.inf, -math.inf,
               math.nan, 0.00025, -0.00075, 123.456789]

@@ -10,15 +10,15 @@ import time
 import can
 import pytest
 from conftest import TINY_MOTION
+from skidbench.bench.can_run import run_on_bus
+from skidbench.bench.plant.dynamics import X as X_STATE
+from skidbench.bench.plant.plant import Plant
+from skidbench.bench.robot import EmulatedRobot, RobotNode, RobotOptions
+from skidbench.bench.scenario import load_scenario
+from skidbench.canbus.interfaces import open_bus
+from skidbench.canbus.port import CanPort
 
-import dbc
-from bench.can_run import run_on_bus
-from bench.plant.dynamics import X as X_STATE
-from bench.plant.plant import Plant
-from bench.robot import EmulatedRobot, RobotNode, RobotOptions
-from bench.scenario import load_scenario
-from canbus.interfaces import open_bus
-from canbus.port import CanPort
+from skidbench import dbc
 
 TINY = list(TINY_MOTION)
 """A 0.5 s manoeuvre (benchmarks/speed.py's TINY_MOTION)."""

@@ -7,11 +7,10 @@ import json
 
 import pytest
 from conftest import SHORT_MOTION, TINY_MOTION, as_cli_sets
-
-from bench import sweep as sw
-from bench.cli import main
-from bench.metrics import INDEX_KEYS
-from bench.scenario import ScenarioError
+from skidbench.bench import sweep as sw
+from skidbench.bench.cli import main
+from skidbench.bench.metrics import INDEX_KEYS
+from skidbench.bench.scenario import ScenarioError
 
 SHORT = as_cli_sets(SHORT_MOTION)
 

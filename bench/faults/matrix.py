@@ -14,7 +14,7 @@ and a trace of what the controller saw. Its outcome:
 ``detect_periods`` / ``stop_periods`` (runs that did not complete): SYNC periods
 from the fault's onset until the controller only commanded 0 V or disabled the
 drives (from the frames it put on the wire), and until every drive applied 0 V
-(from the drives); :meth:`bench.faults.inject.FaultRun.reaction`.
+(from the drives); :meth:`skidbench.bench.faults.inject.FaultRun.reaction`.
 ``trace_complete``: the trace file was finished (not left partial) and holds
 every frame the controller's port sent and received.
 """
@@ -33,7 +33,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.faults.spec import parse_option
+from skidbench.bench.faults.spec import parse_option
 
 MATRIX_MOTION = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
                  "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0",
@@ -56,7 +56,7 @@ STANDARD_FAULTS: tuple[tuple[str, str], ...] = (
     ("bus_off", "bus_off:node=robot,start=0.2"),
     ("heartbeat_loss", "heartbeat_loss:start=0.1"),
     ("emcy_overcurrent", "emcy_overcurrent:drive=2,start=0.2"),
-    ("overtemp", "overtemp:drive=1,start=0.05"),
+    ("overtemp", "overtemp:drive=4,start=0.05"),  # the outer rear drive of the left arc
     ("encoder_glitch", "encoder_glitch:drive=3,counts=2000,start=0.2,end=0.205"),
     ("encoder_loss", "encoder_loss:drive=4,start=0.2"),
     ("supply_sag", "supply_sag:U_oc=8,R_i=0.5"),
@@ -89,12 +89,13 @@ def _trace_lines(path: Path) -> int:
 def run_cell(fault: str, letter: str, out: str | None) -> dict[str, Any]:
     """One fault against one controller; a row of faults.csv (never raises, but
     KeyboardInterrupt when a signal stopped the run)."""
-    from bench.estimator_choice import make_estimator
-    from bench.faults.run import run_with_faults
-    from bench.scenario import load_scenario
-    from canbus.trace import partial_path
+    from skidbench.bench.estimator_choice import make_estimator
+    from skidbench.bench.faults.run import run_with_faults
+    from skidbench.bench.scenario import load_scenario
+    from skidbench.canbus.trace import partial_path
 
-    logging.getLogger("canbus.port").setLevel(logging.ERROR)  # short frames: counted per run
+    # short frames: counted per run
+    logging.getLogger("skidbench.canbus.port").setLevel(logging.ERROR)
     text = dict(STANDARD_FAULTS).get(fault)
     row: dict[str, Any] = {"fault": fault, "controller": letter, "outcome": "crashed",
                            "detect_periods": None, "stop_periods": None, "e_p_max": math.nan,
@@ -196,12 +197,17 @@ PR_SET_PDEATHSIG = 1
 
 def _worker_signals() -> None:
     """A pool worker ignores Ctrl-C (the terminal's goes to the whole process group): the
-    parent decides, and stops the workers itself (:func:`stop_pool`). On Linux a worker
-    is killed when the parent dies (SIGKILL included), so none is orphaned."""
+    parent decides, and stops the workers itself (:func:`stop_pool`). SIGTERM is the
+    default again: a worker forks with the parent's handler, which turns SIGTERM into
+    KeyboardInterrupt (:func:`bench.campaign.cli.sigterm_as_interrupt`), and an idle
+    worker would die printing its traceback; a lockstep run in a worker installs its own
+    handler for its control cycles. On Linux a worker is killed when the parent dies
+    (SIGKILL included), so none is orphaned."""
     import ctypes
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     with contextlib.suppress(OSError, AttributeError):  # not Linux: stop_pool only
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 

@@ -1,6 +1,6 @@
 """Wheel-ground contact: slip, Dugoff combined-slip forces, spin torque, rolling resistance.
 
-Pure scalar functions, compiled (:func:`bench.plant.jit.kernel`): these are the
+Pure scalar functions, compiled (:func:`skidbench.bench.plant.jit.kernel`): these are the
 functions the plant's right-hand side calls for each wheel, and they can be
 called from Python as they are (tests, calibration).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from bench.plant.jit import kernel
+from skidbench.bench.plant.jit import kernel
 
 
 class TyreForces(NamedTuple):
@@ -118,6 +118,29 @@ def mean_patch_radius(length: float, width: float) -> float:
 def spin_torque(mu_k: float, Fz: float, rho: float, Omega: float, k_sign: float) -> float:
     """Contact-patch spin friction torque M_z = mu_k Fz rho sgn_a(Omega) (N m)."""
     return mu_k * Fz * rho * smooth_sign(Omega, k_sign)
+
+
+SPIN_SPEED_FLOOR = 1e-6
+"""m/s: keeps the shared spin model's ratio defined at standstill (where tanh is 0 anyway)."""
+
+
+@kernel
+def spin_share(Omega: float, rho: float, v_slide: float) -> float:
+    """The rotational share of a patch's sliding, |Omega| rho / sqrt((Omega rho)^2 + v_s^2).
+
+    1 for a pure spin, about |Omega| rho / v_s once the patch slides translationally much
+    faster than it spins (docs/MODEL_NOTES.md, "Spin torque: the shared model").
+    """
+    w = abs(Omega) * rho
+    return w / math.sqrt(w * w + v_slide * v_slide + SPIN_SPEED_FLOOR * SPIN_SPEED_FLOOR)
+
+
+@kernel
+def spin_torque_shared(mu_k: float, Fz: float, rho: float, Omega: float, k_sign: float,
+                       v_slide: float) -> float:
+    """Spin torque sharing the friction budget with the patch's translational sliding
+    ``v_slide`` (m/s): the paper's mu_k Fz rho sgn_a(Omega) times :func:`spin_share`."""
+    return mu_k * Fz * rho * smooth_sign(Omega, k_sign) * spin_share(Omega, rho, v_slide)
 
 
 @kernel
