@@ -436,6 +436,7 @@ def test_a_direct_comparison_leaves_no_bus_trace_behind(tmp_path, monkeypatch) -
 
 
 
+@pytest.mark.subprocess
 def test_a_pool_worker_dies_quietly_on_sigterm_whatever_handler_it_forked_with() -> None:
     """Workers fork with the parent's SIGTERM handler (KeyboardInterrupt, while the matrix
     runs): the worker set-up puts SIGTERM back to its default, so an idle worker that
