@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 
 import pytest
+from conftest import SHORT_MOTION
 from skidbench.bench.can_run import run_on_bus
 from skidbench.bench.cli import main
 from skidbench.bench.scenario import load_scenario
@@ -14,8 +15,7 @@ from skidbench.dbc import default_database
 from skidbench import dbc
 
 LAST_LINE = re.compile(r"bus load: \d+\.\d % of \d+ bit/s")
-SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
-         "motion.settle_time=0.2"]
+SHORT = list(SHORT_MOTION)
 
 
 def _run(capsys, *argv: str) -> tuple[int, list[str], str]:

@@ -17,6 +17,8 @@ from skidbench.bench.campaign.execute import open_output, run_campaign, stored_c
 from skidbench.bench.campaign.runner import SampleTask, run_task
 from test_campaign_run import read_csv, run_serial, set_args, tiny_campaign, vary_args
 
+pytestmark = pytest.mark.subprocess
+
 BIN = Path(sys.executable).parent
 VARY = {"robot.mass": "uniform(45, 70)", "ground.mu_s[2]": "uniform(0.8, 1.0)"}
 

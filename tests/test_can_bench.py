@@ -11,6 +11,7 @@ import sys
 import can
 import numpy as np
 import pytest
+from conftest import SHORT_MOTION
 from skidbench.bench.can_run import run_on_bus
 from skidbench.bench.metrics import INDEX_KEYS
 from skidbench.bench.robot import RobotOptions
@@ -21,8 +22,7 @@ from skidbench.canbus.trace import SIM_EPOCH
 
 from skidbench import dbc
 
-SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
-         "motion.settle_time=0.2"]
+SHORT = list(SHORT_MOTION)
 
 # Quantisation steps of what the controller sees on the bus (DBC LSBs / encoder)
 ENCODER_SPEED_STEP = 2 * math.pi / (4096 * 81.4) / 0.005  # one increment per period, rad/s
@@ -43,6 +43,7 @@ def short_scenario():
     return load_scenario(overrides=SHORT)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("letter", ["A", "B", "C", "D"])
 def test_lockstep_bus_run_equals_direct_loop_within_quantisation(letter, scenario) -> None:
     direct = run_direct(scenario, letter)
@@ -80,6 +81,7 @@ def test_trace_is_complete_readable_and_decodes(short_scenario, tmp_path) -> Non
     assert any(n == "RPDO1_1" and s["Controlword"] == 0 for n, s in tail)
 
 
+@pytest.mark.slow
 def test_two_lockstep_runs_give_byte_identical_traces(short_scenario, tmp_path) -> None:
     a, b = tmp_path / "a.log", tmp_path / "b.log"
     run_on_bus(short_scenario, "D", trace_path=a)
@@ -214,6 +216,7 @@ def test_socketcan_on_a_real_device() -> None:
     assert res.outcome.exit_code == 0
 
 
+@pytest.mark.subprocess
 @pytest.mark.skipif(shutil.which("log2asc") is None,
                     reason="can-utils not installed (apt-get install can-utils)")
 def test_can_utils_read_the_trace(short_scenario, tmp_path) -> None:
@@ -233,6 +236,7 @@ def test_can_utils_read_the_trace(short_scenario, tmp_path) -> None:
     assert stamps == sorted(stamps) and stamps[100] > 0.4  # 5 ms per SYNC, from zero
 
 
+@pytest.mark.subprocess
 def test_cantools_decode_reads_the_trace(short_scenario, tmp_path) -> None:
     path = tmp_path / "trace.log"
     run_on_bus(short_scenario, "A", trace_path=path)
@@ -244,6 +248,7 @@ def test_cantools_decode_reads_the_trace(short_scenario, tmp_path) -> None:
     assert "Unknown frame" not in out.stdout
 
 
+@pytest.mark.wallclock
 def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenario) -> None:
     """A drive PDO missing at the compute point that comes before the next SYNC is late:
     counted, and its value used from then on; a frame stamped after that SYNC is the new
@@ -276,6 +281,7 @@ def test_real_time_counts_frames_that_come_after_the_compute_point(short_scenari
         drive_bus.shutdown()
 
 
+@pytest.mark.wallclock
 def test_real_time_waits_again_for_a_drive_that_missed_a_cycle(short_scenario) -> None:
     """The lockstep rule (a drive silent last cycle is not waited for) is not real time's."""
     from skidbench.bench.can_run import make_controller

@@ -31,6 +31,8 @@ from skidbench.firmware_model.dictionary import DRIVE_EDS, SENSOR_EDS
 
 from skidbench import dbc
 
+pytestmark = pytest.mark.wallclock
+
 CODEC = dbc.default_codec()
 NODES = (*dbc.DRIVE_NODES, dbc.IMU_NODE, dbc.GNSS_NODE, dbc.REFPOSE_NODE)
 _channels = itertools.count()

@@ -181,6 +181,7 @@ def test_controllers_import_no_bench_or_firmware() -> None:
 
 
 # ----------------------------------------------------------------------------- consistency
+@pytest.mark.slow
 def test_consistency_on_synthetic_data() -> None:
     """Monte-Carlo NEES of (v_x, v_y, Omega, X, Y, psi) inside its chi-square band."""
     runs = [synthetic(T=8.0, seed=s) for s in range(8)]
@@ -196,6 +197,7 @@ def test_consistency_on_synthetic_data() -> None:
     assert np.median([np.mean(r.arrays()[3] <= b) for r in runs]) >= 0.9
 
 
+@pytest.mark.slow
 def test_gyro_bias_estimation_converges() -> None:
     for seed in (1, 2, 3):
         run = synthetic(T=20.0, seed=seed, ekf_changes={"zupt_wheel_speed": 0.0})
@@ -220,6 +222,7 @@ def test_standstill_update_finds_the_gyro_bias_at_rest() -> None:
 
 
 # ----------------------------------------------------------------------------- GNSS events
+@pytest.mark.slow
 def test_gnss_dropout_grows_covariance_and_recovers() -> None:
     gnss = GnssConfig(lever_x=LEVER[0], lever_y=LEVER[1], dropouts=((6.0, 12.0),))
     run = synthetic(T=16.0, seed=5, gnss=gnss)
@@ -244,6 +247,7 @@ def test_gnss_dropout_grows_covariance_and_recovers() -> None:
     assert np.all(np.isfinite(err))
 
 
+@pytest.mark.slow
 def test_outlier_is_gated() -> None:
     gnss = GnssConfig(lever_x=LEVER[0], lever_y=LEVER[1], outliers=((5.0, 5.0, 0.0),))
     run = synthetic(T=7.0, seed=6, gnss=gnss)
@@ -261,6 +265,7 @@ def test_outlier_is_gated() -> None:
     assert np.max(np.hypot(err2[:, 3], err2[:, 4])) > 0.2
 
 
+@pytest.mark.slow
 def test_gate_reopens_after_a_persistent_jump() -> None:
     jumps = tuple((4.0 + 0.1 * k, 1.0, 0.0) for k in range(40))  # antenna "moves" 1 m
     gnss = GnssConfig(lever_x=LEVER[0], lever_y=LEVER[1], outliers=jumps)
@@ -274,6 +279,7 @@ def test_gate_reopens_after_a_persistent_jump() -> None:
     assert err[i, 3] == pytest.approx(1.0, abs=0.1)
 
 
+@pytest.mark.slow
 def test_latency_is_compensated() -> None:
     gnss = GnssConfig(lever_x=LEVER[0], lever_y=LEVER[1], latency=0.1)
     aware = synthetic(T=8.0, seed=8, gnss=gnss, start_from_prior=False)
@@ -355,6 +361,7 @@ def closed_loop(scenario):
     return {c: evaluate(scenario, c) for c in "ABCD"}
 
 
+@pytest.mark.slow
 def test_accuracy_on_the_paper_manoeuvre(closed_loop) -> None:
     for c, (_, s) in closed_loop.items():
         assert s["finite"], c
@@ -366,6 +373,7 @@ def test_accuracy_on_the_paper_manoeuvre(closed_loop) -> None:
         assert s["counters"]["gnss_rejected"] <= 2  # false alarms of a 1e-4 gate
 
 
+@pytest.mark.slow
 def test_slip_compensation_keeps_its_advantage_with_the_ekf(closed_loop) -> None:
     ep = {c: r.metrics["e_p_max"] for c, (r, _) in closed_loop.items()}
     for good in "BD":
@@ -373,6 +381,7 @@ def test_slip_compensation_keeps_its_advantage_with_the_ekf(closed_loop) -> None
             assert ep[good] < 0.5 * ep[bad], ep
 
 
+@pytest.mark.slow
 def test_closed_loop_is_deterministic_for_a_seed(scenario, closed_loop) -> None:
     from skidbench.bench.ekf_accuracy import evaluate
 
@@ -388,6 +397,7 @@ def test_closed_loop_is_deterministic_for_a_seed(scenario, closed_loop) -> None:
     assert not np.array_equal(ra["vx_hat"], rc["vx_hat"])
 
 
+@pytest.mark.slow
 def test_closed_loop_with_latency_dropout_and_outlier(scenario, closed_loop) -> None:
     """The default manoeuvre with 100 ms GNSS latency, a 2 s outage and a 5 m jump."""
     from skidbench.bench.ekf_accuracy import evaluate

@@ -9,6 +9,7 @@ import time
 
 import can
 import pytest
+from conftest import TINY_MOTION
 from skidbench.bench.can_run import run_on_bus
 from skidbench.bench.cli import main
 from skidbench.bench.scenario import load_scenario
@@ -21,8 +22,7 @@ from skidbench.canbus.interfaces import (
     resolve,
 )
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.0"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.0"]
 
 
 # --------------------------------------------------------------- names and errors
@@ -305,6 +305,7 @@ def test_in_process_receive_own_filters_order_and_shutdown() -> None:
         a.send(can.Message(arbitration_id=1))
 
 
+@pytest.mark.wallclock
 def test_in_process_recv_waits_and_wakes_on_a_send_from_a_thread() -> None:
     a, b = InProcessBus("threads"), InProcessBus("threads")
     try:

@@ -13,13 +13,13 @@ import time
 from typing import Any
 
 import pytest
+from conftest import TINY_MOTION
 from skidbench.bench.can_run import degraded_warning, run_on_bus, timing_summary
 from skidbench.bench.scenario import load_scenario
 from skidbench.controllers.node import Outcome, Timing
 from skidbench.controllers.realtime import SyncClock
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.5"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.5"]
 
 
 @pytest.fixture(scope="module")
@@ -27,6 +27,7 @@ def tiny():
     return load_scenario(overrides=TINY)
 
 
+@pytest.mark.wallclock
 def test_sync_clock_keeps_the_absolute_schedule_and_counts_what_it_missed() -> None:
     sent: list[tuple[int, float]] = []
     seen: list[int] = []
@@ -94,6 +95,7 @@ def _delay(names: set[str], seconds: float, drop_cycle: int | None = None):
     return setup
 
 
+@pytest.mark.wallclock
 def test_real_time_waits_for_a_drive_whose_frames_trickle_in_after_it_missed_one(tiny) -> None:
     """Drive 2's PDOs come 1 ms after the others and miss one cycle: the next cycles wait
     for them again (they used to be given up for good: ~25 % of the PDOs late)."""
@@ -121,6 +123,7 @@ def _drop(names: set[str]):
     return setup
 
 
+@pytest.mark.wallclock
 def test_missing_frames_above_one_percent_warn_once_and_mark_the_run_degraded(
         tmp_path, monkeypatch, capsys) -> None:
     """Drive 3's TPDO2 never comes: 1 due PDO in 8 missing, one warning line.
@@ -203,6 +206,7 @@ def _stall_robot_answers(first: int, count: int):
     return setup, state
 
 
+@pytest.mark.wallclock
 def test_a_robot_answer_received_all_at_once_after_a_stall_counts_whole(tiny) -> None:
     """Three SYNCs in a row answered after the compute point, all frames at once (the loop
     was held): every drive's PDOs are in the controller's queue when it computes. They used
@@ -216,6 +220,7 @@ def test_a_robot_answer_received_all_at_once_after_a_stall_counts_whole(tiny) ->
     assert state["heard"] == [[0, 0, 0, 0]] * 3  # every drive heard in the stalled cycles
 
 
+@pytest.mark.wallclock
 def test_a_cycle_whose_loop_came_after_its_compute_point_still_hears_the_robot(tiny) -> None:
     """The loop is held 4.5 ms after SYNC, past the last moment the cycle collects
     (0.9 Ts): the in-process robot, held with it, has not answered yet. The cycle still

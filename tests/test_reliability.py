@@ -14,6 +14,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import SHORT_MOTION, as_cli_sets
 from skidbench.bench.cli import main
 from skidbench.bench.faults.matrix import MATRIX_MOTION
 
@@ -149,6 +150,7 @@ def _flooded_port(n: int):
     return port, held
 
 
+@pytest.mark.slow
 def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
     """10x the random frames: the per-ID statistics, their metrics.json entry and the
     memory the port holds stay bounded (top IDs plus others), every frame still counted."""
@@ -177,6 +179,8 @@ def test_a_port_keeps_flat_statistics_under_a_flood() -> None:
 
 
 # ------------------------------------------------------------------ lockstep signals
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_stops_a_lockstep_run_between_cycles(sig, tmp_path) -> None:
     """A 131 s lockstep manoeuvre (about 4 s of wall time) signalled early: it stops at
@@ -253,6 +257,8 @@ def _signal_with_workers(argv: list[str], out: Path, sig: int, ready, code: int 
     return err, workers
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_to_the_fault_matrix_stops_its_workers_and_keeps_what_finished(
         sig, tmp_path) -> None:
@@ -269,6 +275,7 @@ def test_a_signal_to_the_fault_matrix_stops_its_workers_and_keeps_what_finished(
     assert not (out / "report.md").exists()
 
 
+@pytest.mark.subprocess
 def test_the_fault_matrix_workers_die_with_a_killed_parent(tmp_path) -> None:
     out = tmp_path / "m"
     _signal_with_workers(["faults", "--controllers", "ABCD", "--faults", "node_silent",
@@ -276,6 +283,7 @@ def test_the_fault_matrix_workers_die_with_a_killed_parent(tmp_path) -> None:
                          lambda: any(out.glob("runs/*/trace.log")), code=-signal.SIGKILL)
 
 
+@pytest.mark.subprocess
 def test_sigterm_to_a_campaign_stops_its_dask_workers(tmp_path) -> None:
     out = tmp_path / "mc"
     short = [a for kv in MATRIX_MOTION for a in ("--set", kv)]
@@ -290,8 +298,7 @@ def test_sigterm_to_a_campaign_stops_its_dask_workers(tmp_path) -> None:
 
 
 # ------------------------------------------------------------------ sweeps
-SWEEP_SHORT = ["--set", "motion.L1=0.8", "--set", "motion.L2=0.8", "--set", "motion.R_t=1.0",
-               "--set", "motion.phi=1.0", "--set", "motion.settle_time=0.2"]
+SWEEP_SHORT = as_cli_sets(SHORT_MOTION)
 
 
 def test_a_sweep_above_its_bound_is_refused(tmp_path, capsys) -> None:
@@ -303,6 +310,8 @@ def test_a_sweep_above_its_bound_is_refused(tmp_path, capsys) -> None:
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 def test_an_interrupted_sweep_keeps_its_runs_and_resumes(tmp_path, monkeypatch,
                                                          capsys) -> None:
     """SIGINT mid-sweep: exit 130, one line, the finished runs in sweep.json (complete:
@@ -427,6 +436,7 @@ def test_a_direct_comparison_leaves_no_bus_trace_behind(tmp_path, monkeypatch) -
 
 
 
+@pytest.mark.subprocess
 def test_a_pool_worker_dies_quietly_on_sigterm_whatever_handler_it_forked_with() -> None:
     """Workers fork with the parent's SIGTERM handler (KeyboardInterrupt, while the matrix
     runs): the worker set-up puts SIGTERM back to its default, so an idle worker that

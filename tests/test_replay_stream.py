@@ -22,13 +22,13 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import SHORT_MOTION
 from skidbench.bench.can_run import run_on_bus
 from skidbench.bench.cli import main
 from skidbench.bench.replay import GAP_PERIODS, replay, replay_trace
 from skidbench.bench.scenario import load_scenario
 
-SHORT = ["motion.L1=0.8", "motion.L2=0.8", "motion.R_t=1.0", "motion.phi=1.0",
-         "motion.settle_time=0.2"]
+SHORT = list(SHORT_MOTION)
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +53,7 @@ def _peak(path: Path, sc) -> int:
         tracemalloc.stop()
 
 
+@pytest.mark.slow
 def test_replay_memory_does_not_grow_with_the_file(tmp_path, trace, sc) -> None:
     lines = trace.read_text().splitlines()[:6000]  # ~300 control cycles
     small = tmp_path / "small.log"
@@ -204,6 +205,7 @@ def test_a_gz_cut_in_half_is_a_damaged_file(tmp_path, sc, trace) -> None:
     assert any("before the manoeuvre" in r for r in m["reasons"]), m["reasons"]
 
 
+@pytest.mark.slow
 def test_replay_speed_benchmark_reports_its_figures(load_script, lines, tmp_path, capsys
                                                    ) -> None:
     script = load_script(Path(__file__).resolve().parents[1] / "benchmarks" / "replay_speed.py")

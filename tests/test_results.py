@@ -10,12 +10,12 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import TINY_MOTION
 from skidbench.bench.cli import main
 from skidbench.bench.outputs import write_json
 from skidbench.bench.timeseries import Recorder
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.3"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.3"]
 SET_TINY = [a for kv in TINY for a in ("--set", kv)]
 CLI = [sys.executable, "-m", "skidbench.bench.cli"]
 EARLIER = {"metrics.json": '{"earlier": true}\n', "timeseries.csv": "t\n0\n",
@@ -139,6 +139,8 @@ def test_a_write_that_fails_leaves_the_earlier_file(tmp_path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json", "timeseries.csv"]
 
 
+@pytest.mark.subprocess
+@pytest.mark.wallclock
 def test_a_killed_run_leaves_the_earlier_run_whole_and_its_own_trace_partial(tmp_path) -> None:
     """SIGKILL mid-run: the earlier metrics.json and trace.log as they were, the new trace
     under its partial name."""

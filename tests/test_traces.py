@@ -9,6 +9,7 @@ import time
 
 import can
 import pytest
+from conftest import TINY_MOTION
 from skidbench.bench.can_run import run_on_bus
 from skidbench.bench.cli import main
 from skidbench.bench.metrics import INDEX_KEYS
@@ -19,8 +20,7 @@ from skidbench.canbus.trace import SIM_EPOCH, CandumpWriter, TraceError, TraceWr
 
 from skidbench import dbc
 
-TINY = ["motion.L1=0.02", "motion.L2=0.02", "motion.R_t=1.0", "motion.phi=0.05",
-        "motion.v_d=0.2", "motion.a_max=4.0", "motion.eps_max=8.0", "motion.settle_time=0.1"]
+TINY = [*TINY_MOTION, "motion.settle_time=0.1"]
 FORMATS = ["asc", "blf", "csv", "trc", "db", "log.gz", "asc.gz", "csv.gz"]
 HAS_MF4 = importlib.util.find_spec("asammdf") is not None
 
@@ -168,6 +168,7 @@ def test_mf4_replays_to_the_same_indexes(sc, log_run, tmp_path) -> None:
     _same_indexes(replay(path, sc), log_run[2])
 
 
+@pytest.mark.wallclock
 def test_trace_writer_flushes_text_within_50_ms_and_closes_twice(tmp_path) -> None:
     from skidbench.canbus.trace import FLUSH_INTERVAL
 
