@@ -265,7 +265,9 @@ def test_a_signal_to_the_fault_matrix_stops_its_workers_and_keeps_what_finished(
     out = tmp_path / "m"
     err, _ = _signal_with_workers(
         ["faults", "--controllers", "ABCD", "--faults", "node_silent,babble", "--workers",
-         "2", "--quiet"], out, sig, lambda: any(out.glob("runs/*/trace.log")))
+         "2", "--quiet"], out, sig, lambda: len(list(out.glob("runs/*/trace.log"))) >= 2)
+    # ready at the second finished trace: a cell's trace takes its name just before its
+    # row goes back to the parent, so at the first one no row may have arrived yet
     lines = [x for x in err.splitlines() if x.strip()]
     assert len(lines) == 1 and "interrupted" in lines[0] and "of 12 runs" in lines[0], err
     rows = (out / "faults.csv").read_text().splitlines()

@@ -179,8 +179,20 @@ class DaskEngine:
                 self.client.cancel([f for f, _ in pending.values()], force=True)
 
     def close(self) -> None:
-        client = getattr(self, "client", None)
-        if client is not None:
-            client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        """Close the client and the local cluster. What Dask's scheduler and tornado log
+        while a cluster is torn down mid-task (a Ctrl-C or SIGTERM: callbacks of
+        cancelled tasks, closed comms) is noise to the user, who was told in one line
+        what stopped: those loggers are quiet for the close."""
+        quiet = [logging.getLogger(name) for name in ("distributed", "tornado")]
+        levels = [log.level for log in quiet]
+        for log in quiet:
+            log.setLevel(logging.CRITICAL)
+        try:
+            client = getattr(self, "client", None)
+            if client is not None:
+                client.close()
+            if self.cluster is not None:
+                self.cluster.close()
+        finally:
+            for log, level in zip(quiet, levels, strict=True):
+                log.setLevel(level)
