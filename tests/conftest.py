@@ -27,6 +27,19 @@ TINY_MOTION: tuple[str, ...] = ("motion.L1=0.02", "motion.L2=0.02", "motion.R_t=
 its tracking; each test adds the ``motion.settle_time`` it needs."""
 
 
+EARLIER = {"metrics.json": '{"earlier": true}\n', "timeseries.csv": "t\n0\n",
+           "trace.log": "(1700000000.000000) can0 080#01\n"}
+"""The files of an earlier run in an --out: what a later run must leave whole or replace."""
+
+
+def earlier_run(out: Path) -> dict[str, bytes]:
+    """Lay out :data:`EARLIER` in ``out``; its files' bytes, to compare after a run."""
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in EARLIER.items():
+        (out / name).write_text(text)
+    return {p.name: p.read_bytes() for p in out.iterdir()}
+
+
 def as_cli_sets(overrides: Sequence[str]) -> list[str]:
     """Scenario overrides as command-line arguments: ``["--set", kv, ...]``."""
     return [arg for kv in overrides for arg in ("--set", kv)]

@@ -14,22 +14,13 @@ from pathlib import Path
 
 import can
 import pytest
-from conftest import SHORT_MOTION, as_cli_sets
+from conftest import SHORT_MOTION, as_cli_sets, earlier_run
 from skidbench.bench.cli import main
 from skidbench.bench.faults.matrix import MATRIX_MOTION
 
 SHORT = [a for kv in MATRIX_MOTION for a in ("--set", kv)]
 """A 0.8 s manoeuvre."""
 CLI = [sys.executable, "-m", "skidbench.bench.cli"]
-EARLIER = {"metrics.json": '{"earlier": true}\n', "timeseries.csv": "t\n0\n",
-           "trace.log": "(1700000000.000000) can0 080#01\n"}
-
-
-def _earlier_run(out: Path) -> dict[str, bytes]:
-    out.mkdir(parents=True, exist_ok=True)
-    for name, text in EARLIER.items():
-        (out / name).write_text(text)
-    return {p.name: p.read_bytes() for p in out.iterdir()}
 
 
 def _refused(capsys, argv: list[str], *needles: str) -> str:
@@ -366,7 +357,7 @@ def test_an_interrupted_sweep_keeps_its_runs_and_resumes(tmp_path, monkeypatch,
 def test_a_negative_seed_is_bad_input_and_leaves_the_earlier_run_whole(tmp_path,
                                                                         capsys) -> None:
     out = tmp_path / "run"
-    before = _earlier_run(out)
+    before = earlier_run(out)
     _refused(capsys, ["run", "--controller", "A", "--interface", "skidbench", "--set",
                       "seed=-1", "--out", str(out)], "seed must be an integer >= 0")
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
@@ -383,7 +374,7 @@ def test_a_failure_after_the_trace_is_opened_never_replaces_the_earlier_trace(
 
     monkeypatch.setattr(can_run, "merge_truth", broken)
     out = tmp_path / "run"
-    before = _earlier_run(out)
+    before = earlier_run(out)
     assert main(["run", "--controller", "A", "--interface", "skidbench", "--estimator",
                  "ideal", "--quiet", *SHORT, "--out", str(out)]) == 1
     assert "boom after the run" in capsys.readouterr().err

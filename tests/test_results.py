@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import TINY_MOTION
+from conftest import TINY_MOTION, earlier_run
 from skidbench.bench.cli import main
 from skidbench.bench.outputs import write_json
 from skidbench.bench.timeseries import Recorder
@@ -18,15 +18,6 @@ from skidbench.bench.timeseries import Recorder
 TINY = [*TINY_MOTION, "motion.settle_time=0.3"]
 SET_TINY = [a for kv in TINY for a in ("--set", kv)]
 CLI = [sys.executable, "-m", "skidbench.bench.cli"]
-EARLIER = {"metrics.json": '{"earlier": true}\n', "timeseries.csv": "t\n0\n",
-           "trace.log": "(1700000000.000000) can0 080#01\n"}
-
-
-def _earlier_run(out: Path) -> dict[str, bytes]:
-    out.mkdir(parents=True, exist_ok=True)
-    for name, text in EARLIER.items():
-        (out / name).write_text(text)
-    return {p.name: p.read_bytes() for p in out.iterdir()}
 
 
 def _unchanged(out: Path, before: dict[str, bytes]) -> None:
@@ -53,7 +44,7 @@ def _unchanged(out: Path, before: dict[str, bytes]) -> None:
 def test_bad_input_never_touches_earlier_results(argv, text, tmp_path, capsys) -> None:
     """One line, exit 2, and every file of the earlier run byte for byte as it was."""
     out = tmp_path / "run"
-    before = _earlier_run(out)
+    before = earlier_run(out)
     assert main(["run", *argv, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("skidbench: error:") and text in err and "\n" not in err
@@ -145,7 +136,7 @@ def test_a_killed_run_leaves_the_earlier_run_whole_and_its_own_trace_partial(tmp
     """SIGKILL mid-run: the earlier metrics.json and trace.log as they were, the new trace
     under its partial name."""
     out = tmp_path / "run"
-    before = _earlier_run(out)
+    before = earlier_run(out)
     run = subprocess.Popen(CLI + ["run", "--controller", "B", "--mode", "realtime", "--quiet",
                                   "--out", str(out)],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
