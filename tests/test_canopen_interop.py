@@ -181,8 +181,10 @@ def test_base_node_402_enables_a_drive_and_a_voltage_rpdo_turns_the_wheel(bench)
         assert robot.drives[3].cia402_state is Cia402State.OPERATION_ENABLED
         tpdo = drive.tpdo[1]
         rpdo["Motor voltage command"].phys = 6.0
-        # 6 V on one wheel of the robot at rest: about 970 motor rpm after a second
-        assert wait_until(lambda: tpdo["Velocity actual value"].phys > 500.0, timeout=3.0)
+        # 6 V on one wheel of the robot at rest: about 970 motor rpm after a second. Below
+        # about 700 rpm the drive's current limit holds the applied voltage at
+        # k_e omega + R_a I_max (< 6 V), so wait past that knee before reading it back
+        assert wait_until(lambda: tpdo["Velocity actual value"].phys > 800.0, timeout=5.0)
         assert robot.drives[3].voltage_demand == pytest.approx(6.0)
         assert drive.tpdo[2]["Motor voltage applied"].phys == pytest.approx(6.0, abs=0.01)
         assert drive.tpdo[2]["Position actual value"].raw > 1000
