@@ -7,7 +7,11 @@ SHORT_MOTION`` (pytest puts tests/ on sys.path) and the fixtures inside a test.
 from __future__ import annotations
 
 import importlib.util
+import queue
+import subprocess
 import sys
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
@@ -38,6 +42,43 @@ def earlier_run(out: Path) -> dict[str, bytes]:
     for name, text in EARLIER.items():
         (out / name).write_text(text)
     return {p.name: p.read_bytes() for p in out.iterdir()}
+
+
+def wait_until_on_bus(plant: subprocess.Popen, timeout: float = 120.0) -> str:
+    """Wait until the plant says it is on the bus; return that line.
+
+    Lines before it (the kernel cache's "preparing the physics kernel ..." on a cold or
+    loaded machine) are skipped. The pipe is read by a thread, so a plant that stays
+    silent or hangs fails the test after ``timeout`` instead of blocking it forever; the
+    thread stops reading at the ready line, leaving the rest to ``communicate``.
+    """
+    assert plant.stderr is not None
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def pump() -> None:
+        assert plant.stderr is not None
+        for text in iter(plant.stderr.readline, ""):
+            lines.put(text)
+            if "emulated robot on" in text:
+                return
+        lines.put(None)  # the plant closed its stderr: it ended
+
+    threading.Thread(target=pump, daemon=True).start()
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            line = lines.get(timeout=left)
+        except queue.Empty:
+            break
+        if line is None:
+            break
+        seen.append(line)
+        if "emulated robot on" in line:
+            time.sleep(0.3)  # its boot-up frames go out right after
+            return line
+    plant.kill()
+    pytest.fail("the plant never said it was on the bus: " + "".join(seen))
 
 
 def as_cli_sets(overrides: Sequence[str]) -> list[str]:

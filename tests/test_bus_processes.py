@@ -5,58 +5,19 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import can
 import pytest
-from conftest import SHORT_MOTION, as_cli_sets
+from conftest import SHORT_MOTION, as_cli_sets, wait_until_on_bus
 from skidbench.bench.cli import main
 from skidbench.bench.metrics import INDEX_KEYS
 
 SHORT = as_cli_sets(SHORT_MOTION)
 CLI = [sys.executable, "-m", "skidbench.bench.cli"]
-
-
-def _wait_ready(plant: subprocess.Popen, timeout: float = 120.0) -> str:
-    """Wait until the plant says it is on the bus; return that line.
-
-    Lines before it (the kernel cache's "preparing the physics kernel ..." on a cold or
-    loaded machine) are skipped. The pipe is read by a thread, so a plant that stays
-    silent or hangs fails the test after ``timeout`` instead of blocking it forever; the
-    thread stops reading at the ready line, leaving the rest to ``communicate``.
-    """
-    assert plant.stderr is not None
-    lines: queue.Queue[str | None] = queue.Queue()
-
-    def pump() -> None:
-        assert plant.stderr is not None
-        for text in iter(plant.stderr.readline, ""):
-            lines.put(text)
-            if "emulated robot on" in text:
-                return
-        lines.put(None)  # the plant closed its stderr: it ended
-
-    threading.Thread(target=pump, daemon=True).start()
-    seen: list[str] = []
-    deadline = time.monotonic() + timeout
-    while (left := deadline - time.monotonic()) > 0:
-        try:
-            line = lines.get(timeout=left)
-        except queue.Empty:
-            break
-        if line is None:
-            break
-        seen.append(line)
-        if "emulated robot on" in line:
-            time.sleep(0.3)  # its boot-up frames go out right after
-            return line
-    plant.kill()
-    pytest.fail("the plant never said it was on the bus: " + "".join(seen))
 
 
 def _group() -> str:
@@ -102,7 +63,7 @@ def test_plant_and_controller_in_two_processes(mode, tmp_path) -> None:
                                     *SHORT],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_ready(plant)
+        wait_until_on_bus(plant)
         ctrl = subprocess.run(CLI + ["controller", "--controller", "B", *_local(tmp_path),
                                      "--mode", mode, "--trace", str(tmp_path / "ctrl.asc"),
                                      "--out", str(tmp_path), *SHORT],
@@ -195,7 +156,7 @@ def test_a_session_after_a_killed_one_gives_the_same_indexes_as_the_first(tmp_pa
                                     "--trace", str(plant_trace), *SHORT],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_ready(plant)
+        wait_until_on_bus(plant)
         first = _session(tmp_path, "first", "--reset-world")
         assert first.returncode == 0, first.stderr
         killed = subprocess.Popen(CLI + ["controller", "--controller", "B", *_local(tmp_path),
@@ -252,7 +213,7 @@ def test_plant_stops_cleanly_on_sigint() -> None:
     plant = subprocess.Popen(CLI + ["plant", "--bus", "udp_multicast", "--channel", _group()],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=_env())
-    _wait_ready(plant)
+    wait_until_on_bus(plant)
     plant.send_signal(signal.SIGINT)
     _, err = plant.communicate(timeout=30)
     assert plant.returncode == 0
@@ -291,7 +252,7 @@ def test_udp_multicast_two_processes_still_work(tmp_path) -> None:
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=_env())
     try:
-        _wait_ready(plant)
+        wait_until_on_bus(plant)
         ctrl = subprocess.run(CLI + ["controller", "--controller", "A", "--bus",
                                      "udp_multicast", "--channel", group, "--mode",
                                      "realtime", "--out", str(tmp_path), *SHORT],

@@ -40,11 +40,11 @@ import shlex
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from conftest import wait_until_on_bus
 from skidbench.bench.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -243,15 +243,7 @@ def workdirs() -> dict[str, Path]:
 def _start_peer(argv: list[str], cwd: Path) -> subprocess.Popen:
     peer = subprocess.Popen([sys.executable, "-m", "skidbench", *shorten(argv)], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert peer.stderr is not None
-    deadline = time.monotonic() + PEER_READY_S
-    line = ""
-    while time.monotonic() < deadline and peer.poll() is None:
-        line = peer.stderr.readline()
-        if "emulated robot on" in line:  # the plant's line once it is on the bus
-            break
-    assert peer.poll() is None, f"peer skidbench {' '.join(argv)} ended: " + line
-    time.sleep(0.3)  # its boot-up frames go out right after its first line
+    wait_until_on_bus(peer, PEER_READY_S)  # bounded: a silent peer fails, never hangs
     return peer
 
 
